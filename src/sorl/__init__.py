@@ -1,0 +1,1 @@
+"""sorl: survival-oriented reinforcement learning."""
