@@ -1,0 +1,224 @@
+"""The host-side agent: a base algorithm's state, exploration noise, replay buffer and RNGs.
+
+The numerical work is pure and jitted (``sorl.agents``); this class holds what changes between
+calls so that a checkpoint can restore it exactly.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sorl.agents import make_algorithm
+from sorl.config import DDPGConfig, TD3Config, TrainConfig, validate
+from sorl.errors import CheckpointError, EnvError
+from sorl.noise import Gaussian, OrnsteinUhlenbeck
+from sorl.replay import ReplayBuffer
+
+
+def check_spaces(obs_space: gym.Space, act_space: gym.Space) -> tuple[int, int]:
+    """Observation and action sizes, or an :class:`EnvError` naming what is unsupported."""
+    if not isinstance(act_space, gym.spaces.Box):
+        raise EnvError(
+            f"action space {act_space} is not continuous; sorl needs a gymnasium Box action space"
+            " (use a discretisation-free environment)"
+        )
+    if not isinstance(obs_space, gym.spaces.Box) or len(obs_space.shape) != 1:
+        raise EnvError(
+            f"observation space {obs_space} is not a flat Box; wrap the env with "
+            "gymnasium.wrappers.FlattenObservation"
+        )
+    if not (np.all(np.isfinite(act_space.low)) and np.all(np.isfinite(act_space.high))):
+        raise EnvError("the action space must be bounded (finite low and high)")
+    return int(obs_space.shape[0]), int(act_space.shape[0])
+
+
+class Agent:
+    """A base agent (DDPG, TD3 or SAC) acting in the environment's own action units.
+
+    ``act`` is the public policy; ``explore``, ``observe``, ``train_step``, ``end_episode`` are
+    what the training loop calls.
+    """
+
+    survival = False
+
+    def __init__(self, cfg: TrainConfig, obs_space: gym.Space, act_space: gym.Space):
+        validate(cfg)
+        self.cfg = cfg
+        self.obs_dim, self.act_dim = check_spaces(obs_space, act_space)
+        self.low = np.asarray(act_space.low, np.float32)
+        self.high = np.asarray(act_space.high, np.float32)
+        self.algo = make_algorithm(cfg, self.obs_dim, self.act_dim)
+        key, k_init = jax.random.split(jax.random.PRNGKey(cfg.seed))
+        self.key = key
+        self.state = self.algo.init(k_init)
+        self.rng = np.random.Generator(np.random.PCG64(cfg.seed))
+        self.noise = self._make_noise()
+        self.replay = ReplayBuffer(self.algo.buffer_size, self.obs_dim, self.act_dim)
+        self.steps = 0
+        self.updates = 0
+        self.metrics: dict[str, Any] = {}
+
+        algo = self.algo
+
+        def explore_fn(state: Any, obs: jax.Array, noise: jax.Array, rand_a: jax.Array,
+                       use_rand: jax.Array, key: jax.Array) -> tuple[jax.Array, jax.Array]:
+            key, k = jax.random.split(key)
+            a = jnp.clip(algo.act(state, obs[None], k)[0] + noise, -1.0, 1.0)
+            return jnp.where(use_rand, rand_a, a), key
+
+        def update_fn(state: Any, batch: dict, key: jax.Array) -> tuple[Any, dict, jax.Array]:
+            key, k = jax.random.split(key)
+            state, m = algo.update(state, batch, k)
+            return state, m, key
+
+        self.explore_fn = explore_fn
+        self.update_fn = update_fn
+        self._explore = jax.jit(explore_fn)
+        self._update = jax.jit(update_fn)
+        self._policy = jax.jit(lambda s, o: algo.policy(s, o[None])[0])
+
+    def _make_noise(self) -> OrnsteinUhlenbeck | Gaussian | None:
+        c = self.cfg.algo_config
+        if isinstance(c, DDPGConfig):
+            if c.noise == "ou":
+                return OrnsteinUhlenbeck(self.act_dim, c.ou_theta, c.ou_mu, c.ou_sigma, self.rng)
+            return Gaussian(self.act_dim, c.ou_sigma, self.rng)
+        if isinstance(c, TD3Config):
+            return Gaussian(self.act_dim, c.exploration_noise, self.rng)
+        return None  # SAC samples from its own policy
+
+    # -- units ---------------------------------------------------------------------------------
+    def to_env(self, a: np.ndarray) -> np.ndarray:
+        """Normalised action in [-1, 1]^k to the environment's Box units."""
+        return (self.low + (np.asarray(a, np.float32) + 1.0) * 0.5 * (self.high - self.low)).astype(
+            np.float32
+        )
+
+    def to_norm(self, a: np.ndarray) -> np.ndarray:
+        return (2.0 * (np.asarray(a, np.float32) - self.low) / (self.high - self.low) - 1.0).astype(
+            np.float32
+        )
+
+    # -- public policy -------------------------------------------------------------------------
+    def act(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
+        """The policy's action for ``obs`` in the environment's units (no gate)."""
+        obs = np.asarray(obs, np.float32)
+        if deterministic:
+            a = np.asarray(self._policy(self.state, obs))
+        else:
+            a = self._explore_norm(obs, allow_random=False)
+        return self.to_env(a)
+
+    # -- training ------------------------------------------------------------------------------
+    def _explore_inputs(self, allow_random: bool = True) -> tuple[np.ndarray, np.ndarray, bool]:
+        warm = allow_random and self.steps < self.cfg.warmup_steps
+        rand_a = self.rng.uniform(-1.0, 1.0, self.act_dim).astype(np.float32) if warm else (
+            np.zeros(self.act_dim, np.float32)
+        )
+        if self.noise is None or warm:
+            noise = np.zeros(self.act_dim, np.float32)
+        else:
+            noise = self.noise.sample(self._noise_scale())
+        return noise, rand_a, warm
+
+    def _noise_scale(self) -> float:
+        c = self.cfg.algo_config
+        decay = getattr(c, "noise_decay_steps", 0)
+        if decay <= 0:
+            return 1.0
+        return max(0.0, 1.0 - self.steps / decay)
+
+    def _explore_norm(self, obs: np.ndarray, allow_random: bool = True) -> np.ndarray:
+        noise, rand_a, warm = self._explore_inputs(allow_random)
+        a, self.key = self._explore(self.state, obs, noise, rand_a, warm, self.key)
+        return np.asarray(a)
+
+    def explore(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+        """Exploring action (normalised) to execute, and per-step gate facts (none here)."""
+        return self._explore_norm(np.asarray(obs, np.float32)), {}
+
+    def observe(self, obs: np.ndarray, action: np.ndarray, reward: float, next_obs: np.ndarray,
+                terminated: bool, truncated: bool) -> None:
+        """Record a transition (``action`` normalised, as returned by ``explore``)."""
+        self.replay.add(obs, self._stored_action(action), reward, next_obs, terminated)
+        self.steps += 1
+
+    def _stored_action(self, executed: np.ndarray) -> np.ndarray:
+        return executed
+
+    def ready(self) -> bool:
+        return self.steps >= self.cfg.warmup_steps and self.replay.size >= self.algo.batch_size
+
+    def _sample(self) -> dict[str, np.ndarray]:
+        return self.replay.gather(self.replay.sample_indices(self.rng, self.algo.batch_size))
+
+    def train_step(self) -> None:
+        """``updates_per_step`` gradient updates, once warm-up is over."""
+        if not self.ready():
+            return
+        for _ in range(self.cfg.updates_per_step):
+            self.state, self.metrics, self.key = self._update(self.state, self._sample(), self.key)
+            self.updates += 1
+
+    def begin_episode(self) -> None:
+        if self.noise is not None:
+            self.noise.reset()
+
+    def end_episode(self, terminated: bool, truncated: bool, info: dict[str, Any]) -> dict[str, Any]:
+        """Close the episode; returns what the episode log should record."""
+        return {}
+
+    def losses(self) -> dict[str, float]:
+        """The last update's losses as floats (synchronises with the device)."""
+        return {k: float(v) for k, v in self.metrics.items()}
+
+    # -- persistence ---------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "algo": self.cfg.algo,
+            "state": jax.device_get(self.state),
+            "key": np.asarray(self.key),
+            "rng": self.rng.bit_generator.state,
+            "noise": self.noise.state_dict() if self.noise is not None else {},
+            "replay": self.replay.state_dict(),
+            "steps": self.steps,
+            "updates": self.updates,
+        }
+
+    def load_state_dict(self, d: dict[str, Any]) -> None:
+        if d["algo"] != self.cfg.algo:
+            raise CheckpointError(
+                f"checkpoint is for {d['algo']}, not {self.cfg.algo}; load it with --algo {d['algo']}"
+            )
+        treedef = jax.tree.structure(self.state)
+        leaves = jax.tree.leaves(d["state"])
+        if len(leaves) != treedef.num_leaves:
+            raise CheckpointError("checkpoint network shapes differ from the config; "
+                                  "use the config the checkpoint was written with")
+        self.state = jax.tree.unflatten(treedef, [jnp.asarray(x) for x in leaves])
+        self.key = jnp.asarray(d["key"])
+        self.rng.bit_generator.state = d["rng"]
+        if self.noise is not None:
+            self.noise.load_state_dict(d["noise"])
+        self.replay.load_state_dict(d["replay"])
+        self.steps = int(d["steps"])
+        self.updates = int(d["updates"])
+
+    def save(self, path: str | Path) -> None:
+        """Write config and full state to ``path`` atomically (see :func:`sorl.checkpoint.save`)."""
+        from sorl.checkpoint import save
+
+        save(path, {"config": self.cfg, "agent": self.state_dict(),
+                    "spaces": (self.obs_dim, self.low, self.high)})
+
+    @staticmethod
+    def payload_spaces(payload: dict[str, Any]) -> tuple[gym.spaces.Box, gym.spaces.Box]:
+        obs_dim, low, high = payload["spaces"]
+        obs = gym.spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
+        return obs, gym.spaces.Box(low, high, dtype=np.float32)

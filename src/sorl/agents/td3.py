@@ -1,0 +1,83 @@
+"""TD3 (Fujimoto et al. 2018): twin critics, delayed actor, target policy smoothing."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from sorl.agents.base import Algorithm, Batch, Metrics
+from sorl.config import TD3Config
+from sorl.nets import Actor, TwinCritic, polyak
+
+
+class TD3State(NamedTuple):
+    actor: dict
+    critic: dict
+    actor_target: dict
+    critic_target: dict
+    actor_opt: optax.OptState
+    critic_opt: optax.OptState
+    step: jax.Array
+
+
+def make(cfg: TD3Config, obs_dim: int, act_dim: int) -> Algorithm:
+    actor = Actor(cfg.actor_hidden, act_dim)
+    critic = TwinCritic(cfg.critic_hidden)
+    actor_tx = optax.adam(cfg.actor_lr)
+    critic_tx = optax.adam(cfg.critic_lr)
+
+    def init(key: jax.Array) -> TD3State:
+        ka, kc = jax.random.split(key)
+        o = jnp.zeros((1, obs_dim))
+        a = jnp.zeros((1, act_dim))
+        pa = actor.init(ka, o)
+        pc = critic.init(kc, o, a)
+        return TD3State(pa, pc, pa, pc, actor_tx.init(pa), critic_tx.init(pc),
+                        jnp.zeros((), jnp.int32))
+
+    def policy(state: TD3State, obs: jax.Array) -> jax.Array:
+        return actor.apply(state.actor, obs)
+
+    def act(state: TD3State, obs: jax.Array, key: jax.Array) -> jax.Array:
+        del key  # Gaussian exploration noise is added on the host
+        return actor.apply(state.actor, obs)
+
+    def update(state: TD3State, b: Batch, key: jax.Array) -> tuple[TD3State, Metrics]:
+        noise = jnp.clip(cfg.target_noise * jax.random.normal(key, b["act"].shape),
+                         -cfg.noise_clip, cfg.noise_clip)
+        next_a = jnp.clip(actor.apply(state.actor_target, b["next_obs"]) + noise, -1.0, 1.0)
+        q_next = jnp.min(critic.apply(state.critic_target, b["next_obs"], next_a), axis=0)
+        y = jax.lax.stop_gradient(b["rew"] + cfg.gamma * (1.0 - b["done"]) * q_next)
+
+        def critic_loss(pc: dict) -> jax.Array:
+            q = critic.apply(pc, b["obs"], b["act"])
+            return jnp.mean(jnp.sum((q - y[None]) ** 2, axis=0))
+
+        lc, gc = jax.value_and_grad(critic_loss)(state.critic)
+        uc, copt = critic_tx.update(gc, state.critic_opt, state.critic)
+        pc = optax.apply_updates(state.critic, uc)
+
+        def actor_loss(pa: dict) -> jax.Array:
+            return -jnp.mean(critic.apply(pc, b["obs"], actor.apply(pa, b["obs"]))[0])
+
+        def actor_step(_: None) -> tuple[dict, optax.OptState, dict, dict, jax.Array]:
+            la, ga = jax.value_and_grad(actor_loss)(state.actor)
+            ua, aopt = actor_tx.update(ga, state.actor_opt, state.actor)
+            pa = optax.apply_updates(state.actor, ua)
+            return (pa, aopt, polyak(state.actor_target, pa, cfg.tau),
+                    polyak(state.critic_target, pc, cfg.tau), la)
+
+        def skip(_: None) -> tuple[dict, optax.OptState, dict, dict, jax.Array]:
+            return (state.actor, state.actor_opt, state.actor_target, state.critic_target,
+                    jnp.zeros(()))
+
+        pa, aopt, at, ct, la = jax.lax.cond(
+            (state.step + 1) % cfg.policy_delay == 0, actor_step, skip, None
+        )
+        new = TD3State(pa, pc, at, ct, aopt, copt, state.step + 1)
+        return new, {"critic_loss": lc, "actor_loss": la}
+
+    return Algorithm("td3", init, act, policy, update, True, cfg.batch_size, cfg.buffer_size)

@@ -1,0 +1,154 @@
+"""The Python API: ``make_env``, ``make_agent``, ``train``, ``load``."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+
+from sorl import checkpoint
+from sorl.agent import Agent
+from sorl.config import ALGOS, TrainConfig, from_dict, load_toml, merge, to_dict, validate
+from sorl.errors import ConfigError, EnvError, ResumeError
+
+# Settings that may change when a run is resumed: the budget and the bookkeeping.
+RESUMABLE = {"steps", "episodes", "progress", "tensorboard", "run_dir", "eval_every",
+             "checkpoint_every"}
+
+
+def make_env(env_id: str, **kwargs: Any) -> gym.Env:
+    """``gymnasium.make`` with sorl's environments registered and a clear unknown-id error."""
+    import sorl  # noqa: F401  (registers sorl/TorcsLaneKeeping-v0)
+
+    try:
+        return gym.make(env_id, **kwargs)
+    except gym.error.Error as e:
+        if "not found" in str(e).lower() or "doesn't exist" in str(e).lower() or isinstance(
+            e, (gym.error.NameNotFound, gym.error.VersionNotFound, gym.error.NamespaceNotFound)
+        ):
+            raise EnvError(
+                f"unknown environment {env_id!r}; use a registered Gymnasium id such as "
+                "InvertedPendulum-v5 or sorl/TorcsLaneKeeping-v0"
+            ) from None
+        raise EnvError(f"cannot make {env_id!r}: {e}") from None
+    except TypeError as e:
+        raise EnvError(f"bad keyword for {env_id!r}: {e}; check env_kwargs") from None
+
+
+def _nest(algo: str, kwargs: dict[str, Any]) -> dict[str, Any]:
+    """Accept flat keyword settings (``actor_lr=...``, ``gate=...``) beside nested tables."""
+    top = {f.name for f in dataclasses.fields(TrainConfig)}
+    base = algo.removeprefix("so-")
+    sections = {s: {f.name for f in dataclasses.fields(type(getattr(TrainConfig(), s)))}
+                for s in ("ddpg", "td3", "sac", "survival")}
+    out: dict[str, Any] = {}
+    for k, v in kwargs.items():
+        name = k.replace("-", "_")
+        if name in top:
+            out[name] = v
+        elif name in sections[base]:
+            out.setdefault(base, {})[name] = v
+        elif name in sections["survival"]:
+            out.setdefault("survival", {})[name] = v
+        else:
+            raise ConfigError(f"unknown setting {k!r} for {algo}; see sorl train --help")
+    return out
+
+
+def make_config(algo: str = "so-ddpg", **kwargs: Any) -> TrainConfig:
+    """A validated :class:`TrainConfig` from an algorithm name and (flat or nested) settings."""
+    if algo not in ALGOS:
+        raise ConfigError(f"unknown algorithm {algo!r}; choose one of {', '.join(ALGOS)}")
+    return validate(merge(TrainConfig(algo=algo), _nest(algo, kwargs)))  # type: ignore[arg-type]
+
+
+def agent_from_config(cfg: TrainConfig, env: gym.Env, label: Any = None,
+                      avoid: Any = None) -> Agent:
+    validate(cfg)
+    if cfg.survival_enabled:
+        from sorl.survival.agent import SurvivalAgent
+
+        return SurvivalAgent(cfg, env.observation_space, env.action_space, label, avoid)
+    if label is not None or avoid is not None:
+        raise ConfigError(f"label/avoid apply to the survival layer; use so-{cfg.algo}")
+    return Agent(cfg, env.observation_space, env.action_space)
+
+
+def make_agent(algo: str, env: gym.Env, *, label: Any = None, avoid: Any = None,
+               config: TrainConfig | None = None, **kwargs: Any) -> Agent:
+    """An agent for ``env``: ``make_agent("so-ddpg", env, seed=0, gate="threshold")``.
+
+    ``label`` (f(i, n)) and ``avoid`` (f(a) on normalised actions) may be user callables.
+    """
+    cfg = config if config is not None else make_config(algo, **kwargs)
+    if env.spec is not None and cfg.env != env.spec.id and config is None:
+        cfg = dataclasses.replace(cfg, env=env.spec.id)
+    return agent_from_config(cfg, env, label, avoid)
+
+
+def default_run_dir(cfg: TrainConfig) -> str:
+    env = cfg.env.replace("/", "-")
+    return str(Path("runs") / f"{cfg.algo}-{env}-s{cfg.seed}-{time.strftime('%Y%m%d-%H%M%S')}")
+
+
+def train(agent: Agent, env: gym.Env, *, steps: int | None = None, episodes: int | None = None,
+          run_dir: str | Path | None = None, resume: bool = False, progress: bool | None = None,
+          eval_env: gym.Env | None = None) -> dict[str, Any]:
+    """Train ``agent`` on ``env``; returns the run summary (also in ``RUN_DIR/summary.json``)."""
+    from sorl import trainer
+
+    changes: dict[str, Any] = {}
+    if steps is not None:
+        changes["steps"] = steps
+    if episodes is not None:
+        changes["episodes"] = episodes
+        if steps is None:
+            changes["steps"] = 0
+    if progress is not None:
+        changes["progress"] = progress
+    cfg = dataclasses.replace(agent.cfg, **changes)
+    cfg = dataclasses.replace(cfg, run_dir=str(run_dir) if run_dir else (cfg.run_dir or
+                                                                        default_run_dir(cfg)))
+    validate(cfg)
+    rd = Path(cfg.run_dir)
+    if not resume and (rd / trainer.CKPT).exists():
+        raise ResumeError(f"{rd} already holds a run; resume it (--resume {rd}) or choose a new "
+                          "--run-dir")
+    agent.cfg = cfg
+    return trainer.run(agent, env, rd, resume=resume, eval_env=eval_env)
+
+
+def resume_config(run_dir: str | Path, overrides: dict[str, Any]) -> TrainConfig:
+    """The config a run was started with, plus budget changes; other changes are refused."""
+    rd = Path(run_dir)
+    if not (rd / "config.toml").exists():
+        raise ResumeError(f"{rd} is not a sorl run directory (no config.toml); check the path")
+    saved = from_dict(TrainConfig, load_toml(rd / "config.toml"))
+    want = merge(saved, overrides)
+    a, b = to_dict(saved), to_dict(want)
+    diff = [k for k in a if a[k] != b[k] and k not in RESUMABLE]
+    if diff:
+        k = diff[0]
+        raise ResumeError(f"--resume {rd}: {k} is {a[k]!r} there but {b[k]!r} was given; drop the "
+                          "option or start a new --run-dir")
+    return validate(dataclasses.replace(want, run_dir=str(rd)))
+
+
+def load(path: str | Path, env: gym.Env | None = None) -> Agent:
+    """An agent restored from a run directory or checkpoint file, ready to ``act``."""
+    payload = checkpoint.load(path)
+    cfg = payload["config"]
+    obs_space, act_space = Agent.payload_spaces(payload)
+    if env is not None:
+        obs_space, act_space = env.observation_space, env.action_space
+    if cfg.survival_enabled:
+        from sorl.survival.agent import SurvivalAgent
+
+        agent: Agent = SurvivalAgent(cfg, obs_space, act_space)
+    else:
+        agent = Agent(cfg, obs_space, act_space)
+    agent.load_state_dict(payload["agent"])
+    return agent

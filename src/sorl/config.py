@@ -1,0 +1,325 @@
+"""Dataclass configurations: one per algorithm, the survival layer, and the run.
+
+Every field is settable from the command line (``--ddpg.actor-lr 1e-4``) and from a TOML file
+(``[ddpg] actor_lr = 1e-4``); :func:`validate` rejects bad values with a :class:`ConfigError`
+that names the fix.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, get_args, get_origin
+
+import tomli_w
+
+from sorl.errors import ConfigError
+
+Algo = Literal["ddpg", "td3", "sac", "so-ddpg", "so-td3", "so-sac"]
+ALGOS: tuple[str, ...] = get_args(Algo)
+
+
+@dataclass
+class DDPGConfig:
+    """DDPG (Lillicrap et al. 2016) with the usual TORCS settings of the paper's era."""
+
+    actor_hidden: tuple[int, ...] = (300, 600)
+    critic_hidden: tuple[int, ...] = (300, 600)
+    actor_lr: float = 1e-4
+    critic_lr: float = 1e-3
+    gamma: float = 0.99
+    tau: float = 1e-3
+    batch_size: int = 32
+    buffer_size: int = 100_000
+    noise: Literal["ou", "gaussian"] = "ou"
+    # Ornstein-Uhlenbeck per action dimension; one value is broadcast to every dimension.
+    ou_theta: tuple[float, ...] = (0.15,)
+    ou_mu: tuple[float, ...] = (0.0,)
+    ou_sigma: tuple[float, ...] = (0.2,)
+    # Linear decay of the noise scale to 0 over this many steps (0: no decay).
+    noise_decay_steps: int = 0
+
+
+@dataclass
+class TD3Config:
+    """TD3 (Fujimoto et al. 2018) with its published defaults."""
+
+    actor_hidden: tuple[int, ...] = (256, 256)
+    critic_hidden: tuple[int, ...] = (256, 256)
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    gamma: float = 0.99
+    tau: float = 5e-3
+    batch_size: int = 256
+    buffer_size: int = 1_000_000
+    policy_delay: int = 2
+    target_noise: float = 0.2
+    noise_clip: float = 0.5
+    exploration_noise: float = 0.1
+
+
+@dataclass
+class SACConfig:
+    """SAC (Haarnoja et al. 2018, automatic temperature) with its published defaults."""
+
+    actor_hidden: tuple[int, ...] = (256, 256)
+    critic_hidden: tuple[int, ...] = (256, 256)
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    alpha_lr: float = 3e-4
+    gamma: float = 0.99
+    tau: float = 5e-3
+    batch_size: int = 256
+    buffer_size: int = 1_000_000
+    init_alpha: float = 1.0
+    # None: -dim(A), the published heuristic.
+    target_entropy: float | None = None
+
+
+@dataclass
+class SurvivalConfig:
+    """The survival layer (NA function, labels, gate, avoidance) of Ye et al. 2017."""
+
+    label: Literal["gaussian", "step", "ramp"] = "gaussian"
+    # Label of pairs from an episode that reached the max-allowed step: 0, or not stored.
+    survived: Literal["zero", "skip"] = "zero"
+    hidden: tuple[int, ...] = (64, 64)
+    lr: float = 1e-3
+    loss: Literal["mse", "bce"] = "mse"
+    batch_size: int = 64
+    buffer_size: int = 100_000
+    updates_per_step: int = 1
+    gate: Literal["paper", "threshold", "both"] = "paper"
+    threshold: float = 0.5
+    # "previous": D(s_{t-1}, a_{t-1}) as in the paper; "proposed": D(s_t, a_t) of this proposal.
+    gate_on: Literal["previous", "proposed"] = "previous"
+    avoid: Literal["negate", "brake", "min-danger"] = "negate"
+    # brake: the action dimensions set to their lowest value (throttle) and to brake_value.
+    brake_throttle_dims: tuple[int, ...] = (1,)
+    brake_dims: tuple[int, ...] = ()
+    brake_value: float = 0.5
+    min_danger_candidates: int = 16
+    min_danger_sigma: float = 0.3
+    # Which action enters the replay buffer: the executed one (paper) or the proposed one.
+    store: Literal["executed", "proposed"] = "executed"
+    # The gate stays off until D has been trained on this many labelled early terminations.
+    min_terminations: int = 1
+
+
+@dataclass
+class TrainConfig:
+    """One training run: algorithm, environment, budget, evaluation and bookkeeping."""
+
+    algo: Algo = "so-ddpg"
+    env: str = "InvertedPendulum-v5"
+    # Keyword arguments for gymnasium.make, as a TOML table or KEY=VALUE on the command line.
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    seed: int = 0
+    # Budget: stop at whichever comes first; 0 disables that limit.
+    steps: int = 50_000
+    episodes: int = 0
+    run_dir: str = ""
+    warmup_steps: int = 1_000
+    updates_per_step: int = 1
+    eval_every: int = 10
+    eval_episodes: int = 1
+    checkpoint_every: int = 10
+    # Stop early once this many consecutive evaluations reached stop_return (0: never).
+    stop_after_evals: int = 0
+    stop_return: float = math.inf
+    tensorboard: bool = True
+    progress: bool = True
+    ddpg: DDPGConfig = field(default_factory=DDPGConfig)
+    td3: TD3Config = field(default_factory=TD3Config)
+    sac: SACConfig = field(default_factory=SACConfig)
+    survival: SurvivalConfig = field(default_factory=SurvivalConfig)
+
+    @property
+    def base_algo(self) -> str:
+        return self.algo.removeprefix("so-")
+
+    @property
+    def survival_enabled(self) -> bool:
+        return self.algo.startswith("so-")
+
+    @property
+    def algo_config(self) -> DDPGConfig | TD3Config | SACConfig:
+        return getattr(self, self.base_algo)
+
+
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def coerce(value: Any, tp: Any, name: str) -> Any:
+    """Convert ``value`` (from TOML or a CLI string) to the annotated type ``tp``."""
+    origin = get_origin(tp)
+    if origin is Literal:
+        choices = get_args(tp)
+        if value not in choices:
+            raise ConfigError(f"{name}: unknown value {value!r}; choose one of {', '.join(choices)}")
+        return value
+    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+        args = [a for a in get_args(tp) if a is not type(None)]
+        if value is None or (isinstance(value, str) and value.lower() in ("none", "")):
+            return None
+        return coerce(value, args[0], name)
+    if origin is tuple:
+        inner = get_args(tp)[0]
+        if isinstance(value, str):
+            value = [v for v in value.replace(",", " ").split() if v]
+        if not isinstance(value, (list, tuple)):
+            value = [value]
+        return tuple(coerce(v, inner, name) for v in value)
+    if origin is dict or tp is dict:
+        if isinstance(value, dict):
+            return dict(value)
+        raise ConfigError(f"{name}: expected a table of KEY=VALUE, got {value!r}")
+    try:
+        if tp is bool:
+            if isinstance(value, str):
+                low = value.lower()
+                if low in ("1", "true", "yes", "on"):
+                    return True
+                if low in ("0", "false", "no", "off"):
+                    return False
+                raise ValueError(value)
+            return bool(value)
+        if tp is int:
+            if isinstance(value, float) and not value.is_integer():
+                raise ValueError(value)
+            return int(value)
+        if tp is float:
+            return float(value)
+        if tp is str:
+            return str(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name}: expected {tp.__name__}, got {value!r}") from None
+    return value
+
+
+def from_dict(cls: type, data: dict[str, Any], prefix: str = "") -> Any:
+    """Build dataclass ``cls`` from a (possibly partial) nested dict, rejecting unknown keys."""
+    hints = _hints(cls)
+    kwargs: dict[str, Any] = {}
+    known = {f.name for f in dataclasses.fields(cls)}
+    for key, value in data.items():
+        name = key.replace("-", "_")
+        if name not in known:
+            raise ConfigError(
+                f"unknown setting {prefix}{key!r}; known: {', '.join(sorted(known))}"
+            )
+        tp = hints[name]
+        if dataclasses.is_dataclass(tp):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{prefix}{key}: expected a table, got {value!r}")
+            kwargs[name] = from_dict(tp, value, f"{prefix}{name}.")
+        else:
+            kwargs[name] = coerce(value, tp, prefix + name)
+    return cls(**kwargs)
+
+
+def merge(base: Any, overrides: dict[str, Any]) -> Any:
+    """A copy of dataclass ``base`` with nested ``overrides`` applied."""
+    data = to_dict(base)
+    _deep_update(data, overrides)
+    return from_dict(type(base), data)
+
+
+def _deep_update(dst: dict[str, Any], src: dict[str, Any]) -> None:
+    for k, v in src.items():
+        k = k.replace("-", "_")
+        if isinstance(v, dict) and isinstance(dst.get(k), dict) and k != "env_kwargs":
+            _deep_update(dst[k], v)
+        else:
+            dst[k] = v
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """Plain nested dict of a dataclass (tuples become lists, as TOML stores them)."""
+
+    def conv(v: Any) -> Any:
+        if dataclasses.is_dataclass(v):
+            return {f.name: conv(getattr(v, f.name)) for f in dataclasses.fields(v)}
+        if isinstance(v, tuple):
+            return [conv(x) for x in v]
+        if isinstance(v, dict):
+            return {k: conv(x) for k, x in v.items()}
+        return v
+
+    return conv(cfg)
+
+
+def validate(cfg: TrainConfig) -> TrainConfig:
+    """Check ranges that the types cannot express; return ``cfg`` unchanged."""
+    if cfg.algo not in ALGOS:
+        raise ConfigError(f"unknown algorithm {cfg.algo!r}; choose one of {', '.join(ALGOS)}")
+    nonneg = {
+        "steps": cfg.steps,
+        "episodes": cfg.episodes,
+        "warmup_steps": cfg.warmup_steps,
+        "eval_every": cfg.eval_every,
+        "eval_episodes": cfg.eval_episodes,
+        "checkpoint_every": cfg.checkpoint_every,
+        "stop_after_evals": cfg.stop_after_evals,
+        "seed": cfg.seed,
+    }
+    for name, v in nonneg.items():
+        if v < 0:
+            raise ConfigError(f"{name} must be >= 0, got {v}; pass a non-negative number")
+    if cfg.steps == 0 and cfg.episodes == 0:
+        raise ConfigError("no budget: set --steps N or --episodes N (> 0)")
+    if cfg.updates_per_step < 1:
+        raise ConfigError(f"updates_per_step must be >= 1, got {cfg.updates_per_step}")
+    for section in ("ddpg", "td3", "sac", "survival"):
+        sub = getattr(cfg, section)
+        for f in dataclasses.fields(sub):
+            v = getattr(sub, f.name)
+            if f.name.endswith(("hidden",)):
+                if not v or any(h <= 0 for h in v):
+                    raise ConfigError(f"{section}.{f.name} must be positive sizes, got {v}")
+            elif f.name.endswith(("batch_size", "buffer_size", "candidates")) and v <= 0:
+                raise ConfigError(f"{section}.{f.name} must be > 0, got {v}")
+            elif f.name.endswith("_lr") or f.name == "lr":
+                if not (v > 0 and math.isfinite(v)):
+                    raise ConfigError(f"{section}.{f.name} must be a positive number, got {v}")
+            elif f.name in ("gamma", "tau") and not 0 < v <= 1:
+                raise ConfigError(f"{section}.{f.name} must be in (0, 1], got {v}")
+    for name in ("ou_theta", "ou_mu", "ou_sigma"):
+        if not getattr(cfg.ddpg, name):
+            raise ConfigError(f"ddpg.{name} needs at least one value")
+    if cfg.td3.policy_delay < 1:
+        raise ConfigError("td3.policy_delay must be >= 1")
+    if not 0 <= cfg.survival.threshold <= 1:
+        raise ConfigError(f"survival.threshold must be in [0, 1], got {cfg.survival.threshold}")
+    return cfg
+
+
+def load_toml(path: str | Path) -> dict[str, Any]:
+    """Read a TOML config file into a nested dict, with a one-line error on bad syntax."""
+    p = Path(path)
+    try:
+        with p.open("rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise ConfigError(f"config file {p} not found; check the path") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"config file {p} is not valid TOML ({e}); fix the syntax") from None
+
+
+def dump_toml(cfg: TrainConfig) -> str:
+    data = to_dict(cfg)
+    # TOML has no null and no infinity in tomli_w; store them in ways load_toml reads back.
+    def clean(d: dict[str, Any]) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for k, v in d.items():
+            if v is None:
+                continue
+            out[k] = clean(v) if isinstance(v, dict) else v
+        return out
+
+    return tomli_w.dumps(clean(data))

@@ -1,0 +1,447 @@
+"""Find the TORCS install, write race files, and run ``torcs-bin`` processes that never leak.
+
+Every process is started in its own process group with a parent-death signal (``setpriv
+--pdeathsig KILL``), registered for ``atexit`` and guarded by a ``weakref.finalize``, so it dies
+on :meth:`TorcsProcess.kill`, on garbage collection, at interpreter exit, on Ctrl-C, and when the
+Python process itself is killed.
+"""
+
+from __future__ import annotations
+
+import atexit
+import contextlib
+import logging
+import os
+import random
+import shutil
+import signal
+import socket
+import subprocess
+import tempfile
+import threading
+import weakref
+from dataclasses import dataclass
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+from sorl.envs.torcs.scr import DEFAULT_ANGLES, ScrClient, ScrTimeout
+from sorl.envs.torcs.tracks import TrackInfo, data_dir, resolve_track
+
+__all__ = [
+    "ROBOT",
+    "TorcsInstall",
+    "TorcsLaunchError",
+    "TorcsLauncher",
+    "TorcsNotInstalled",
+    "TorcsProcess",
+    "find_install",
+    "free_port",
+    "live_processes",
+    "race_xml",
+    "torcs_home",
+]
+
+log = logging.getLogger(__name__)
+
+ROBOT = "sorlbridge"
+INSTALL_HINT = "run scripts/install-torcs.sh (installs TORCS and builds the sorlbridge robot)"
+SYSTEM_LIB_DIR = Path("/usr/lib/x86_64-linux-gnu/torcs")
+
+
+class TorcsNotInstalled(RuntimeError):
+    """TORCS, its data, or the sorlbridge overlay is missing."""
+
+
+class TorcsLaunchError(RuntimeError):
+    """``torcs-bin`` started but no SCR handshake followed."""
+
+
+def torcs_home() -> Path:
+    """The private overlay: ``$SORL_TORCS_HOME`` or ``${XDG_CACHE_HOME:-~/.cache}/sorl/torcs``."""
+    if env := os.environ.get("SORL_TORCS_HOME"):
+        return Path(env).expanduser()
+    cache = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(cache).expanduser() / "sorl" / "torcs"
+
+
+@dataclass(frozen=True)
+class TorcsInstall:
+    """Paths of a usable install (see :func:`find_install`)."""
+
+    binary: Path  #: torcs-bin
+    lib_dir: Path  #: TORCS's shared libraries (LD_LIBRARY_PATH)
+    data: Path  #: the data directory TORCS runs in (cwd and ``-D``)
+    home: Path  #: the overlay root
+    libs: Path  #: overlay ``-L`` directory (robot under drivers/sorlbridge/)
+    local: Path  #: overlay ``-l`` directory (config, robot XML, results)
+
+    @property
+    def robot(self) -> Path:
+        """The built robot module."""
+        return self.libs / "drivers" / ROBOT / f"{ROBOT}.so"
+
+    @property
+    def data_arg(self) -> Path:
+        """The ``-D`` directory: the overlay's ``data`` if present, else the system data."""
+        d = self.home / "data"
+        return d if d.exists() else self.data
+
+
+def problems(home: Path | None = None) -> list[str]:
+    """What is missing for a working install, as human lines (empty: all present)."""
+    home = home or torcs_home()
+    out = []
+    lib_dir = Path(os.environ.get("SORL_TORCS_LIBDIR", SYSTEM_LIB_DIR))
+    if not (lib_dir / "torcs-bin").is_file() and not shutil.which("torcs-bin"):
+        out.append(f"torcs-bin not found in {lib_dir} (apt-get install torcs)")
+    if not (data_dir() / "tracks").is_dir():
+        out.append(f"TORCS data not found in {data_dir()} (apt-get install torcs-data)")
+    if not (home / "libs").is_dir() or not (home / "local").is_dir():
+        out.append(f"overlay missing under {home}")
+    elif not (home / "libs" / "drivers" / ROBOT / f"{ROBOT}.so").is_file():
+        out.append(f"robot not built: {home / 'libs/drivers' / ROBOT / (ROBOT + '.so')}")
+    return out
+
+
+def find_install(home: Path | None = None) -> TorcsInstall:
+    """Locate torcs-bin, the data, and the sorlbridge overlay.
+
+    Raises:
+        TorcsNotInstalled: something is missing; the message says what and names
+            ``scripts/install-torcs.sh``.
+    """
+    home = home or torcs_home()
+    missing = problems(home)
+    if missing:
+        raise TorcsNotInstalled("TORCS is not ready: " + "; ".join(missing) + f"; {INSTALL_HINT}")
+    lib_dir = Path(os.environ.get("SORL_TORCS_LIBDIR", SYSTEM_LIB_DIR))
+    binary = lib_dir / "torcs-bin"
+    if not binary.is_file():
+        binary = Path(shutil.which("torcs-bin") or binary)
+    return TorcsInstall(binary, lib_dir, data_dir(), home, home / "libs", home / "local")
+
+
+# -- race file --------------------------------------------------------------------------------
+def race_xml(
+    track: TrackInfo,
+    *,
+    laps: int = 1000,
+    fuel: bool = False,
+    damage: bool = False,
+    module: str = ROBOT,
+    idx: int = 0,
+) -> str:
+    """A one-driver race manager file for ``torcs-bin -r`` (results-only display).
+
+    ``laps`` is large so that the race ends only when sorl ends it; ``fuel``/``damage`` False set
+    the consumption and damage factors to 0 (no empty tank, no damage limit).
+    """
+    q = quoteattr
+    return f"""<?xml version="1.0" encoding="UTF-8"?>
+<!DOCTYPE params SYSTEM "params.dtd">
+<params name="sorl" type="param" mode="mw">
+  <section name="Header">
+    <attstr name="name" val="sorl"/>
+    <attstr name="description" val="sorl lane keeping"/>
+    <attnum name="priority" val="10"/>
+  </section>
+  <section name="Tracks">
+    <attnum name="maximum number" val="1"/>
+    <section name="1">
+      <attstr name="name" val={q(track.name)}/>
+      <attstr name="category" val={q(track.category)}/>
+    </section>
+  </section>
+  <section name="Races">
+    <section name="1">
+      <attstr name="name" val="Race"/>
+    </section>
+  </section>
+  <section name="Race">
+    <attnum name="laps" val="{int(laps)}"/>
+    <attstr name="type" val="race"/>
+    <attstr name="starting order" val="drivers list"/>
+    <attstr name="restart" val="no"/>
+    <attstr name="display mode" val="results only"/>
+    <attstr name="display results" val="no"/>
+    <attnum name="fuel consumption factor" val="{1.0 if fuel else 0.0}"/>
+    <attnum name="damage factor" val="{1.0 if damage else 0.0}"/>
+    <attnum name="tire factor" val="0"/>
+    <section name="Starting Grid">
+      <attnum name="rows" val="1"/>
+      <attnum name="distance to start" val="25"/>
+      <attnum name="distance between columns" val="20"/>
+      <attnum name="offset within a column" val="10"/>
+      <attnum name="initial speed" val="0"/>
+      <attnum name="initial height" val="0.2"/>
+    </section>
+  </section>
+  <section name="Drivers">
+    <attnum name="maximum number" val="1"/>
+    <attnum name="focused idx" val="{int(idx)}"/>
+    <attstr name="focused module" val={q(module)}/>
+    <section name="1">
+      <attnum name="idx" val="{int(idx)}"/>
+      <attstr name="module" val={q(module)}/>
+    </section>
+  </section>
+</params>
+"""
+
+
+# -- ports ------------------------------------------------------------------------------------
+_port_lock = threading.Lock()
+_ports_taken: set[int] = set()
+
+
+def _ephemeral_range() -> tuple[int, int]:
+    try:
+        lo, hi = Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()
+        return int(lo), int(hi)
+    except (OSError, ValueError):
+        return 32768, 60999
+
+
+def free_port(exclude: set[int] | None = None) -> int:
+    """A loopback UDP port nobody has bound, reserved for this process until released.
+
+    Chosen at random below the kernel's ephemeral range, so client sockets (which get
+    ephemeral ports) never take a port a robot is about to bind; bind-probed (without
+    ``SO_REUSEADDR``) to skip ports in use. Release with :func:`release_port`.
+    """
+    lo_eph, hi_eph = _ephemeral_range()
+    lo, hi = (20000, lo_eph - 1) if lo_eph > 21000 else (hi_eph + 1, 65535)
+    rng = random.SystemRandom()
+    for _ in range(200):
+        port = rng.randint(lo, hi)
+        with _port_lock:
+            if port in _ports_taken or (exclude and port in exclude):
+                continue
+            probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                probe.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            finally:
+                probe.close()
+            _ports_taken.add(port)
+            return port
+    raise RuntimeError("no free UDP port found")
+
+
+def release_port(port: int) -> None:
+    """Give back a port reserved by :func:`free_port`."""
+    with _port_lock:
+        _ports_taken.discard(port)
+
+
+# -- processes --------------------------------------------------------------------------------
+_live: dict[int, subprocess.Popen[bytes]] = {}
+_live_lock = threading.Lock()
+
+
+def live_processes() -> list[int]:
+    """PIDs of torcs-bin processes started by this Python process and not yet reaped."""
+    with _live_lock:
+        return [pid for pid, p in _live.items() if p.poll() is None]
+
+
+def _kill(proc: subprocess.Popen[bytes]) -> None:
+    if proc.returncode is None:
+        # The whole group: torcs-bin forks nothing today, but a helper would die with it.
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        with contextlib.suppress(ProcessLookupError):
+            proc.kill()
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:  # pragma: no cover - a zombie the kernel holds
+            log.error("torcs-bin pid %d did not die", proc.pid)
+    with _live_lock:
+        _live.pop(proc.pid, None)
+
+
+@atexit.register
+def _kill_all() -> None:
+    with _live_lock:
+        procs = list(_live.values())
+    for p in procs:
+        _kill(p)
+
+
+_SETPRIV = shutil.which("setpriv")
+
+
+class TorcsProcess:
+    """One running ``torcs-bin`` (one race)."""
+
+    def __init__(
+        self,
+        install: TorcsInstall,
+        race_file: Path,
+        local_dir: Path,
+        port: int,
+        reply_timeout_ms: int,
+        log_path: Path,
+        extra_env: dict[str, str] | None = None,
+    ) -> None:
+        self.port = port
+        self.log_path = log_path
+        cmd = [
+            str(install.binary),
+            "-l", str(local_dir),
+            "-L", str(install.libs),
+            "-D", str(install.data_arg),
+            "-r", str(race_file),
+        ]  # fmt: skip
+        if _SETPRIV:  # the kernel kills TORCS if this Python process dies, even by SIGKILL
+            cmd = [_SETPRIV, "--pdeathsig", "KILL", "--", *cmd]
+        env = dict(os.environ)
+        env["LD_LIBRARY_PATH"] = os.pathsep.join(
+            p for p in (str(install.lib_dir / "lib"), env.get("LD_LIBRARY_PATH", "")) if p
+        )
+        env["SORL_BRIDGE_PORT"] = str(port)
+        env["SORL_BRIDGE_TIMEOUT_MS"] = str(int(reply_timeout_ms))
+        env.update(extra_env or {})
+        self._log = open(log_path, "wb")  # noqa: SIM115 -- lives as long as the process
+        self.proc = subprocess.Popen(
+            cmd,
+            cwd=install.data,  # TORCS finds cars and tracks relative to the cwd
+            env=env,
+            stdin=subprocess.DEVNULL,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            process_group=0,  # Ctrl-C in a terminal reaches Python only; we kill TORCS
+            close_fds=True,
+        )
+        self.pid = self.proc.pid
+        with _live_lock:
+            _live[self.pid] = self.proc
+        self._finalizer = weakref.finalize(self, _kill, self.proc)
+
+    def alive(self) -> bool:
+        """True while the process runs."""
+        return self.proc.poll() is None
+
+    def kill(self) -> None:
+        """Kill and reap the process (idempotent)."""
+        self._finalizer()
+        self._log.close()
+
+    def output(self, limit: int = 2000) -> str:
+        """The tail of the process's stdout+stderr."""
+        try:
+            data = self.log_path.read_bytes()
+        except OSError:
+            return ""
+        return data[-limit:].decode("utf-8", "replace")
+
+
+class TorcsLauncher:
+    """Starts one TORCS race at a time for one environment instance.
+
+    Owns a private temporary directory (race file, a copy of the overlay's ``local`` tree whose
+    ``results`` are wiped after every race, logs) and a UDP port. With ``port=None`` a free port
+    is chosen, and replaced when a launch fails (port taken by someone else, no handshake).
+
+    Args:
+        track: ``category/name`` or a bare track name.
+        port: fixed robot port, or None for automatic.
+        reply_timeout_ms: the robot's wait for each action (``SORL_BRIDGE_TIMEOUT_MS``).
+        fuel, damage: keep TORCS's fuel consumption / damage on.
+        handshake_timeout: seconds to wait for ``***identified***`` per attempt.
+        attempts: launches to try before giving up.
+    """
+
+    def __init__(
+        self,
+        track: str | TrackInfo = "road/g-track-1",
+        *,
+        port: int | None = None,
+        reply_timeout_ms: int = 10000,
+        fuel: bool = False,
+        damage: bool = False,
+        handshake_timeout: float = 5.0,
+        attempts: int = 3,
+        install: TorcsInstall | None = None,
+        angles: tuple[float, ...] = DEFAULT_ANGLES,
+    ) -> None:
+        self.install = install or find_install()
+        self.track = track if isinstance(track, TrackInfo) else resolve_track(track)
+        self.fixed_port = port
+        self.reply_timeout_ms = reply_timeout_ms
+        self.handshake_timeout = handshake_timeout
+        self.attempts = attempts
+        self.angles = angles
+        self.launches = 0
+        self.failed_launches = 0
+        self._tmp = Path(tempfile.mkdtemp(prefix="sorl-torcs-"))
+        self._finalizer = weakref.finalize(self, shutil.rmtree, self._tmp, True)
+        self.race_file = self._tmp / "race.xml"
+        self.race_file.write_text(race_xml(self.track, fuel=fuel, damage=damage))
+        self.local = self._tmp / "local"
+        # A private copy (small: config and the robot XML) so that parallel instances never
+        # write the same results or config files.
+        shutil.copytree(
+            self.install.local, self.local, symlinks=True,
+            ignore=shutil.ignore_patterns("results"),
+        )  # fmt: skip
+        (self.local / "results").mkdir(exist_ok=True)
+        self.port = port if port is not None else free_port()
+        self.process: TorcsProcess | None = None
+
+    @property
+    def workdir(self) -> Path:
+        """The instance's private directory."""
+        return self._tmp
+
+    def launch(self) -> tuple[TorcsProcess, ScrClient]:
+        """Kill any running race, start a new one, and return it with an identified client.
+
+        Raises:
+            TorcsLaunchError: every attempt failed; the message holds TORCS's output.
+        """
+        self.stop()
+        errors = []
+        for attempt in range(self.attempts):
+            proc = TorcsProcess(
+                self.install, self.race_file, self.local, self.port, self.reply_timeout_ms,
+                self._tmp / "torcs.log",
+            )  # fmt: skip
+            client = ScrClient(self.port, angles=self.angles)
+            try:
+                client.handshake(self.handshake_timeout, alive=proc.alive)
+            except ScrTimeout as exc:
+                client.close()
+                proc.kill()
+                out = proc.output()
+                errors.append(f"attempt {attempt + 1} on port {self.port}: {exc}\n{out}")
+                self.failed_launches += 1
+                log.warning("TORCS launch failed on port %d: %s", self.port, exc)
+                if self.fixed_port is None:  # the port may be taken: move on
+                    old = self.port
+                    self.port = free_port(exclude={old})
+                    release_port(old)
+                continue
+            self.launches += 1
+            self.process = proc
+            return proc, client
+        raise TorcsLaunchError("TORCS did not start:\n" + "\n".join(errors))
+
+    def stop(self) -> None:
+        """Kill the running race (if any) and wipe its results."""
+        if self.process is not None:
+            self.process.kill()
+            self.process = None
+            results = self.local / "results"
+            if results.is_dir() and any(results.iterdir()):
+                shutil.rmtree(results, ignore_errors=True)
+                results.mkdir(exist_ok=True)
+
+    def close(self) -> None:
+        """Stop, release the port, delete the private directory (idempotent)."""
+        self.stop()
+        if self.fixed_port is None:
+            release_port(self.port)
+        self._finalizer()
+

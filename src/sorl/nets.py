@@ -1,0 +1,103 @@
+"""Flax MLPs for actors, critics and the NA function."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+
+class MLP(nn.Module):
+    """ReLU hidden layers and a linear output of ``out`` units."""
+
+    hidden: Sequence[int]
+    out: int
+    # DDPG's final-layer init (uniform ±3e-3) keeps the first actions and values near zero.
+    final_scale: float = 3e-3
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        for h in self.hidden:
+            x = nn.relu(nn.Dense(h)(x))
+        if self.final_scale > 0:
+            return nn.Dense(self.out, kernel_init=_centred_uniform(self.final_scale))(x)
+        return nn.Dense(self.out)(x)
+
+
+def _centred_uniform(scale: float) -> nn.initializers.Initializer:
+    def init(key: jax.Array, shape: Sequence[int], dtype: jnp.dtype = jnp.float32) -> jax.Array:
+        return jax.random.uniform(key, shape, dtype, -scale, scale)
+
+    return init
+
+
+class Actor(nn.Module):
+    """Deterministic policy with tanh output in [-1, 1]^act_dim."""
+
+    hidden: Sequence[int]
+    act_dim: int
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        return jnp.tanh(MLP(self.hidden, self.act_dim)(obs))
+
+
+class Critic(nn.Module):
+    """Q(s, a): the action joins the state at the input."""
+
+    hidden: Sequence[int]
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, act: jax.Array) -> jax.Array:
+        return MLP(self.hidden, 1)(jnp.concatenate([obs, act], -1))[..., 0]
+
+
+class TwinCritic(nn.Module):
+    """Two independent Q networks (TD3, SAC); returns shape (2, batch)."""
+
+    hidden: Sequence[int]
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, act: jax.Array) -> jax.Array:
+        q1 = Critic(self.hidden, name="q1")(obs, act)
+        q2 = Critic(self.hidden, name="q2")(obs, act)
+        return jnp.stack([q1, q2])
+
+
+class GaussianActor(nn.Module):
+    """SAC policy head: mean and log-std of a tanh-squashed Gaussian."""
+
+    hidden: Sequence[int]
+    act_dim: int
+    log_std_min: float = -5.0
+    log_std_max: float = 2.0
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+        x = obs
+        for h in self.hidden:
+            x = nn.relu(nn.Dense(h)(x))
+        mean = nn.Dense(self.act_dim)(x)
+        log_std = jnp.tanh(nn.Dense(self.act_dim)(x))
+        log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (log_std + 1)
+        return mean, log_std
+
+
+class Danger(nn.Module):
+    """The NA function D(s, a | θ3): a logit whose sigmoid is the danger in [0, 1]."""
+
+    hidden: Sequence[int]
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, act: jax.Array) -> jax.Array:
+        x = jnp.concatenate([obs, act], -1)
+        for h in self.hidden:
+            x = nn.relu(nn.Dense(h)(x))
+        return nn.Dense(1)(x)[..., 0]
+
+
+def polyak(target: object, online: object, tau: float) -> object:
+    """Soft target update θ' ← τ θ + (1 - τ) θ'."""
+    return jax.tree.map(lambda t, o: (1 - tau) * t + tau * o, target, online)
