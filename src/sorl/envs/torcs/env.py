@@ -1,0 +1,375 @@
+"""``TorcsLaneKeepingEnv``: lane keeping in the real TORCS simulator, through sorlbridge.
+
+One TORCS process per episode: ``reset`` (re)launches ``torcs-bin`` on the instance's own UDP
+port (~20-35 ms), every ``step`` is one UDP request/reply with the robot (0.02 s of simulated
+time; 0.022 s after the start countdown, see DESIGN.md). A dead or silent simulator is detected
+within ``sim_timeout_s``, killed, and reported as a truncation with ``info["sim_failure"]``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import time
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+
+from sorl.envs.torcs.scr import DEFAULT_ANGLES, ScrClient, ScrClosed, ScrTimeout
+
+__all__ = ["OBS_NAMES", "REWARDS", "TERMINATIONS", "TorcsLaneKeepingEnv", "python_gear"]
+
+log = logging.getLogger(__name__)
+
+#: Names of the 29 observation entries, in order.
+OBS_NAMES: tuple[str, ...] = (
+    "angle",
+    *(f"track{i}" for i in range(19)),
+    "trackPos",
+    "speedX",
+    "speedY",
+    "speedZ",
+    *(f"wheelSpinVel{i}" for i in range(4)),
+    "rpm",
+)
+
+#: Divisors turning the raw sensors into the observation (the common TORCS DDPG scaling).
+_SCALE = np.array([math.pi] + [200.0] * 19 + [1.0] + [300.0] * 3 + [100.0] * 4 + [10000.0])
+_INV_SCALE = (1.0 / _SCALE).astype(np.float64)
+
+REWARDS = ("paper-a", "paper-b", "ddpg")
+TERMINATIONS = ("off_track", "stuck", "collision", "backwards", "race_ended")
+
+
+def python_gear(speed_kmh: float) -> int:
+    """A speed-threshold gearbox (gym_torcs style) for SCR servers that cannot shift."""
+    for gear, top in enumerate((50.0, 80.0, 110.0, 140.0, 170.0), start=1):
+        if speed_kmh < top:
+            return gear
+    return 6
+
+
+class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
+    """Keep the car on the track and go fast, in real TORCS (default ``road/g-track-1``).
+
+    **Observation** (29 float32): ``angle/π``; 19 range finders ``track/200`` (-1/200 when off
+    track); ``trackPos`` (0 centre, ±1 edges, beyond ±1 off track — unbounded); ``speedX``,
+    ``speedY``, ``speedZ`` /300 (km/h); 4 ``wheelSpinVel``/100 (rad/s); ``rpm``/10000. Bounds are
+    the sensors' real ranges: only angle, range finders and rpm ≥ 0 are bounded.
+    ``info["sensors"]`` holds every raw SCR field (protocol names and units).
+
+    **Action**: ``"3d"`` ``[steer, accel, brake]`` in [-1,1]×[0,1]×[0,1]; ``"2d"``
+    ``[steer, accel−brake]`` in [-1,1]² (positive: throttle, negative: brake). Out-of-range
+    values are clipped. Gears: the robot shifts (``autogear=True``); else, and always for
+    external SCR servers, the env shifts by speed (:func:`python_gear`).
+
+    **Reward** (v_x = speedX in km/h, θ = angle to the track axis): ``"paper-a"`` v_x cos θ;
+    ``"paper-b"`` 70 tanh(v_x cos θ / 70); ``"ddpg"`` v_x cos θ − |v_x sin θ| − v_x |trackPos|.
+
+    **Termination** (``info["termination"]``): ``"off_track"`` |trackPos| > 1; ``"stuck"``
+    speedX < ``stuck_speed_kmh`` for ``stuck_steps`` steps after the first
+    ``stuck_grace_steps``; ``"collision"`` contact flags or a damage increase; ``"backwards"``
+    |angle| > π/2 while moving faster than ``stuck_speed_kmh`` for ``backwards_steps`` steps;
+    ``"race_ended"`` TORCS ended the race (``***shutdown***``).
+
+    **Truncation**: at ``max_episode_steps`` (``info["termination"] = "time_limit"``), or when the
+    simulator fails (``info["sim_failure"]``: ``"process_died"`` / ``"no_reply"``); the next
+    ``reset`` relaunches it. ``max_episode_steps`` defaults to 3000 steps (~66 s simulated),
+    about one lap at ~110 km/h: a car at moderate speed must then pass the sharp left ~980 m
+    from the start, where learners leave the track, before it counts as having survived (a
+    1500-step limit let slow cars "survive" without ever reaching it). Created with
+    ``gym.make``, the limit is Gymnasium's ``TimeLimit`` (``max_episode_steps`` argument of
+    ``gym.make``) and truncations carry ``info["termination"] = None``.
+
+    Args:
+        track: ``category/name`` or bare name of an installed track.
+        reward: ``"paper-a"``, ``"paper-b"`` or ``"ddpg"``.
+        action_mode: ``"3d"`` or ``"2d"``.
+        autogear: let the robot shift gears (else the env shifts by speed).
+        max_episode_steps: the max-allowed step n_max (None: no limit of the env's own).
+        stuck_speed_kmh, stuck_steps, stuck_grace_steps: the stuck rule.
+        backwards_steps: how long the car may move facing backwards.
+        fuel, damage: keep TORCS's fuel consumption and damage on.
+        port: the robot's UDP port (None: a free one per instance).
+        reply_timeout_ms: how long the robot waits for each action before applying the last one.
+        sim_timeout_s: silence after which the simulator counts as hung.
+        server: ``"host:port"`` of an already running SCR server (e.g. the SCR-patched TORCS of
+            gym_torcs, ``"127.0.0.1:3001"``) instead of launching TORCS; ``reset`` then asks it
+            to restart the race (``meta 1``).
+        angles: the 19 range-finder angles (degrees) sent in the handshake.
+    """
+
+    metadata = {"render_modes": []}  # noqa: RUF012 -- Gymnasium's convention
+
+    def __init__(
+        self,
+        track: str = "road/g-track-1",
+        reward: str = "paper-a",
+        action_mode: str = "3d",
+        autogear: bool = True,
+        max_episode_steps: int | None = 3000,
+        stuck_speed_kmh: float = 5.0,
+        stuck_steps: int = 100,
+        stuck_grace_steps: int = 100,
+        backwards_steps: int = 10,
+        fuel: bool = False,
+        damage: bool = False,
+        port: int | None = None,
+        reply_timeout_ms: int = 10000,
+        sim_timeout_s: float = 1.0,
+        server: str | None = None,
+        angles: tuple[float, ...] = DEFAULT_ANGLES,
+    ) -> None:
+        if reward not in REWARDS:
+            raise ValueError(f"reward must be one of {REWARDS}, not {reward!r}")
+        if action_mode not in ("3d", "2d"):
+            raise ValueError(f"action_mode must be '3d' or '2d', not {action_mode!r}")
+        if max_episode_steps is not None and max_episode_steps < 1:
+            raise ValueError("max_episode_steps must be positive or None")
+        if sim_timeout_s <= 0:
+            raise ValueError("sim_timeout_s must be positive")
+        self.reward_name = reward
+        self.action_mode = action_mode
+        self.max_episode_steps = max_episode_steps
+        self.stuck_speed_kmh = float(stuck_speed_kmh)
+        self.stuck_steps = int(stuck_steps)
+        self.stuck_grace_steps = int(stuck_grace_steps)
+        self.backwards_steps = int(backwards_steps)
+        self.sim_timeout_s = float(sim_timeout_s)
+        self.angles = tuple(angles)
+
+        inf = np.inf
+        low = np.array([-1.0] + [-1 / 200] * 19 + [-inf] * 8 + [0.0], dtype=np.float32)
+        high = np.array([1.0] + [1.0] * 19 + [inf] * 8 + [inf], dtype=np.float32)
+        self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
+        if action_mode == "3d":
+            self.action_space = gym.spaces.Box(
+                np.array([-1, 0, 0], np.float32), np.array([1, 1, 1], np.float32), dtype=np.float32
+            )
+        else:
+            self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+
+        self._launcher: Any = None
+        self._server: tuple[str, int] | None = None
+        if server is not None:
+            host, _, p = server.rpartition(":")
+            if not host or not p.isdigit():
+                raise ValueError(f"server must be 'host:port', not {server!r}")
+            self._server = (host, int(p))
+            self._robot_gear = False  # plain SCR servers treat gear 0 as neutral
+        else:
+            from sorl.envs.torcs.launcher import TorcsLauncher
+
+            self._launcher = TorcsLauncher(
+                track, port=port, reply_timeout_ms=reply_timeout_ms, fuel=fuel, damage=damage,
+                angles=self.angles,
+            )  # fmt: skip
+            self._robot_gear = bool(autogear)
+        self.track = track
+        self._client: ScrClient | None = None
+        self._proc: Any = None
+        self._sensors: dict[str, Any] = {}
+        self._obs = np.zeros(29, np.float32)
+        self._steps = 0
+        self._slow = 0
+        self._back = 0
+        self._damage = 0.0
+        self._done = True
+        self.garbled = 0  #: malformed datagrams ignored over the env's life
+        self.sim_failures = 0  #: simulator deaths/hangs survived
+        self.episodes = 0
+        self.last_reset_ms = math.nan  #: wall time of the last reset
+
+    # -- helpers ----------------------------------------------------------------------------
+    @property
+    def port(self) -> int:
+        """The UDP port this instance talks to."""
+        if self._server is not None:
+            return self._server[1]
+        return int(self._launcher.port)
+
+    @property
+    def pid(self) -> int | None:
+        """PID of the running torcs-bin (None between episodes or with an external server)."""
+        return None if self._proc is None or not self._proc.alive() else int(self._proc.pid)
+
+    def _observe(self, s: dict[str, Any]) -> np.ndarray:
+        raw = [s["angle"], *s["track"], s["trackPos"], s["speedX"], s["speedY"], s["speedZ"]]
+        raw.extend(s["wheelSpinVel"])
+        raw.append(s["rpm"])
+        return (np.array(raw) * _INV_SCALE).astype(np.float32)
+
+    def _recv(self) -> dict[str, Any]:
+        """The next observation; raises ScrClosed, or _SimFailure within sim_timeout_s."""
+        assert self._client is not None
+        deadline = time.monotonic() + self.sim_timeout_s
+        nudged = False
+        while True:
+            try:
+                # Short waits so that a dead process is noticed quickly (poll below).
+                return self._client.recv_obs(0.1)
+            except ScrTimeout:
+                pass
+            if self._proc is not None and not self._proc.alive():
+                raise _SimFailure("process_died")
+            now = time.monotonic()
+            if now >= deadline:
+                raise _SimFailure("no_reply")
+            if not nudged and now >= deadline - self.sim_timeout_s / 2:
+                # Our action may have been lost (or answered a garbled observation we
+                # dropped): resend it without a step number, which the robot applies to the
+                # step it is waiting on.
+                nudged = True
+                self._client.send_action(*self._last_action, step=None, **self._action_kw())
+
+    def _action_kw(self) -> dict[str, Any]:
+        if self._robot_gear:
+            return {"gear": 0, "autogear": True}
+        return {"gear": python_gear(float(self._sensors.get("speedX", 0.0)))}
+
+    def _kill(self) -> None:
+        if self._client is not None:
+            self.garbled += self._client.stats.garbled
+            self._client.close()
+            self._client = None
+        if self._launcher is not None:
+            self._launcher.stop()
+        self._proc = None
+
+    # -- Gymnasium API ----------------------------------------------------------------------
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start a fresh race. TORCS is deterministic, so ``seed`` only seeds ``np_random``."""
+        super().reset(seed=seed)
+        t0 = time.perf_counter()
+        if self._server is not None:
+            self._restart_external()
+        else:
+            self._kill()
+            self._proc, self._client = self._launcher.launch()
+        try:
+            s = self._recv()
+        except (_SimFailure, ScrClosed) as exc:
+            self._kill()
+            raise RuntimeError(f"TORCS sent no first observation ({exc})") from exc
+        self.last_reset_ms = (time.perf_counter() - t0) * 1000.0
+        self._sensors = s
+        self._obs = self._observe(s)
+        self._steps = self._slow = self._back = 0
+        self._damage = float(s.get("damage", 0.0))
+        self._last_action = (0.0, 0.0, 0.0)
+        self._done = False
+        self.episodes += 1
+        return self._obs, {"sensors": s, "reset_ms": self.last_reset_ms, "port": self.port}
+
+    def _restart_external(self) -> None:
+        assert self._server is not None
+        if self._client is not None:
+            if self._client.identified:
+                self._client.request_restart(timeout=2.0)
+            self._client.close()
+        self._client = ScrClient(self._server[1], self._server[0], angles=self.angles)
+        self._client.handshake(timeout=30.0, retry_interval=1.0)
+
+    def step(
+        self, action: np.ndarray
+    ) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
+        """One control step (0.02 s of simulated time)."""
+        if self._done or self._client is None:
+            raise RuntimeError("call reset() before step() (the episode is over)")
+        if self.action_mode == "3d":
+            steer, accel, brake = float(action[0]), float(action[1]), float(action[2])
+        else:
+            steer, pedal = float(action[0]), float(action[1])
+            accel, brake = (pedal, 0.0) if pedal > 0.0 else (0.0, -pedal)
+        if not (math.isfinite(steer) and math.isfinite(accel) and math.isfinite(brake)):
+            raise ValueError(f"non-finite action {action!r}")
+        self._last_action = (steer, accel, brake)
+        self._client.send_action(steer, accel, brake, **self._action_kw())
+        info: dict[str, Any] = {}
+        try:
+            s = self._recv()
+        except ScrClosed:
+            self._done = True
+            info.update(termination="race_ended", sensors=self._sensors)
+            return self._obs, 0.0, True, False, self._info(info)
+        except _SimFailure as exc:
+            self._done = True
+            self.sim_failures += 1
+            log.warning("TORCS %s on port %d; relaunching on reset", exc.reason, self.port)
+            self._kill()
+            info.update(termination=None, sim_failure=exc.reason, sensors=self._sensors)
+            return self._obs, 0.0, False, True, self._info(info)
+        self._sensors = s
+        self._steps += 1
+        obs = self._obs = self._observe(s)
+
+        angle = s["angle"]
+        vx = s["speedX"]
+        pos = s["trackPos"]
+        along = vx * math.cos(angle)
+        if self.reward_name == "paper-a":
+            reward = along
+        elif self.reward_name == "paper-b":
+            reward = 70.0 * math.tanh(along / 70.0)
+        else:
+            reward = along - abs(vx * math.sin(angle)) - vx * abs(pos)
+
+        termination = None
+        if abs(pos) > 1.0:
+            termination = "off_track"
+        else:
+            damage = s.get("damage", 0.0)
+            if s.get("collision", 0.0) or damage > self._damage:
+                termination = "collision"
+            self._damage = damage
+        if termination is None:
+            self._slow = self._slow + 1 if vx < self.stuck_speed_kmh else 0
+            if self._steps > self.stuck_grace_steps and self._slow >= self.stuck_steps:
+                termination = "stuck"
+            moving_back = abs(angle) > math.pi / 2 and abs(vx) > self.stuck_speed_kmh
+            self._back = self._back + 1 if moving_back else 0
+            if self._back >= self.backwards_steps:
+                termination = "backwards"
+        terminated = termination is not None
+        truncated = False
+        limit = self.max_episode_steps
+        if not terminated and limit is not None and self._steps >= limit:
+            truncated = True
+            termination = "time_limit"
+        self._done = terminated or truncated
+        info["termination"] = termination
+        info["sensors"] = s
+        return obs, reward, terminated, truncated, self._info(info)
+
+    def _info(self, info: dict[str, Any]) -> dict[str, Any]:
+        info["steps"] = self._steps
+        info["distance"] = float(self._sensors.get("distRaced", 0.0))
+        garbled = self.garbled + (self._client.stats.garbled if self._client else 0)
+        if garbled:
+            info["garbled"] = garbled
+        return info
+
+    def close(self) -> None:
+        """Kill the simulator and free the port and temp dir (idempotent)."""
+        if self._server is not None and self._client is not None:
+            self._client.close()
+            self._client = None
+        self._kill()
+        if self._launcher is not None:
+            self._launcher.close()
+        self._done = True
+        super().close()
+
+    def __del__(self) -> None:  # the launcher's finalizers also cover this
+        with contextlib.suppress(Exception):  # never raise from __del__
+            self.close()
+
+
+class _SimFailure(Exception):
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
