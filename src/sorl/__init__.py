@@ -26,8 +26,11 @@ def __getattr__(name: str) -> Any:
         from sorl import agent, config
         from sorl.survival import agent as sagent
 
-        return {"Agent": agent.Agent, "SurvivalAgent": sagent.SurvivalAgent,
-                "TrainConfig": config.TrainConfig}[name]
+        return {
+            "Agent": agent.Agent,
+            "SurvivalAgent": sagent.SurvivalAgent,
+            "TrainConfig": config.TrainConfig,
+        }[name]
     raise AttributeError(f"module 'sorl' has no attribute {name!r}")
 
 

@@ -66,8 +66,14 @@ class Agent:
 
         algo = self.algo
 
-        def explore_fn(state: Any, obs: jax.Array, noise: jax.Array, rand_a: jax.Array,
-                       use_rand: jax.Array, key: jax.Array) -> tuple[jax.Array, jax.Array]:
+        def explore_fn(
+            state: Any,
+            obs: jax.Array,
+            noise: jax.Array,
+            rand_a: jax.Array,
+            use_rand: jax.Array,
+            key: jax.Array,
+        ) -> tuple[jax.Array, jax.Array]:
             key, k = jax.random.split(key)
             a = jnp.clip(algo.act(state, obs[None], k)[0] + noise, -1.0, 1.0)
             return jnp.where(use_rand, rand_a, a), key
@@ -118,8 +124,10 @@ class Agent:
     # -- training ------------------------------------------------------------------------------
     def _explore_inputs(self, allow_random: bool = True) -> tuple[np.ndarray, np.ndarray, bool]:
         warm = allow_random and self.steps < self.cfg.warmup_steps
-        rand_a = self.rng.uniform(-1.0, 1.0, self.act_dim).astype(np.float32) if warm else (
-            np.zeros(self.act_dim, np.float32)
+        rand_a = (
+            self.rng.uniform(-1.0, 1.0, self.act_dim).astype(np.float32)
+            if warm
+            else (np.zeros(self.act_dim, np.float32))
         )
         if self.noise is None or warm:
             noise = np.zeros(self.act_dim, np.float32)
@@ -143,8 +151,15 @@ class Agent:
         """Exploring action (normalised) to execute, and per-step gate facts (none here)."""
         return self._explore_norm(np.asarray(obs, np.float32)), {}
 
-    def observe(self, obs: np.ndarray, action: np.ndarray, reward: float, next_obs: np.ndarray,
-                terminated: bool, truncated: bool) -> None:
+    def observe(
+        self,
+        obs: np.ndarray,
+        action: np.ndarray,
+        reward: float,
+        next_obs: np.ndarray,
+        terminated: bool,
+        truncated: bool,
+    ) -> None:
         """Record a transition (``action`` normalised, as returned by ``explore``)."""
         self.replay.add(obs, self._stored_action(action), reward, next_obs, terminated)
         self.steps += 1
@@ -170,7 +185,9 @@ class Agent:
         if self.noise is not None:
             self.noise.reset()
 
-    def end_episode(self, terminated: bool, truncated: bool, info: dict[str, Any]) -> dict[str, Any]:
+    def end_episode(
+        self, terminated: bool, truncated: bool, info: dict[str, Any]
+    ) -> dict[str, Any]:
         """Close the episode; returns what the episode log should record."""
         return {}
 
@@ -199,8 +216,10 @@ class Agent:
         treedef = jax.tree.structure(self.state)
         leaves = jax.tree.leaves(d["state"])
         if len(leaves) != treedef.num_leaves:
-            raise CheckpointError("checkpoint network shapes differ from the config; "
-                                  "use the config the checkpoint was written with")
+            raise CheckpointError(
+                "checkpoint network shapes differ from the config; "
+                "use the config the checkpoint was written with"
+            )
         self.state = jax.tree.unflatten(treedef, [jnp.asarray(x) for x in leaves])
         self.key = jnp.asarray(d["key"])
         self.rng.bit_generator.state = d["rng"]
@@ -214,8 +233,14 @@ class Agent:
         """Write config and full state to ``path`` atomically (see :func:`sorl.checkpoint.save`)."""
         from sorl.checkpoint import save
 
-        save(path, {"config": self.cfg, "agent": self.state_dict(),
-                    "spaces": (self.obs_dim, self.low, self.high)})
+        save(
+            path,
+            {
+                "config": self.cfg,
+                "agent": self.state_dict(),
+                "spaces": (self.obs_dim, self.low, self.high),
+            },
+        )
 
     @staticmethod
     def payload_spaces(payload: dict[str, Any]) -> tuple[gym.spaces.Box, gym.spaces.Box]:

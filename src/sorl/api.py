@@ -15,8 +15,15 @@ from sorl.config import ALGOS, TrainConfig, from_dict, load_toml, merge, to_dict
 from sorl.errors import ConfigError, EnvError, ResumeError
 
 # Settings that may change when a run is resumed: the budget and the bookkeeping.
-RESUMABLE = {"steps", "episodes", "progress", "tensorboard", "run_dir", "eval_every",
-             "checkpoint_every"}
+RESUMABLE = {
+    "steps",
+    "episodes",
+    "progress",
+    "tensorboard",
+    "run_dir",
+    "eval_every",
+    "checkpoint_every",
+}
 
 
 def make_env(env_id: str, **kwargs: Any) -> gym.Env:
@@ -26,8 +33,12 @@ def make_env(env_id: str, **kwargs: Any) -> gym.Env:
     try:
         return gym.make(env_id, **kwargs)
     except gym.error.Error as e:
-        if "not found" in str(e).lower() or "doesn't exist" in str(e).lower() or isinstance(
-            e, (gym.error.NameNotFound, gym.error.VersionNotFound, gym.error.NamespaceNotFound)
+        if (
+            "not found" in str(e).lower()
+            or "doesn't exist" in str(e).lower()
+            or isinstance(
+                e, (gym.error.NameNotFound, gym.error.VersionNotFound, gym.error.NamespaceNotFound)
+            )
         ):
             raise EnvError(
                 f"unknown environment {env_id!r}; use a registered Gymnasium id such as "
@@ -42,8 +53,10 @@ def _nest(algo: str, kwargs: dict[str, Any]) -> dict[str, Any]:
     """Accept flat keyword settings (``actor_lr=...``, ``gate=...``) beside nested tables."""
     top = {f.name for f in dataclasses.fields(TrainConfig)}
     base = algo.removeprefix("so-")
-    sections = {s: {f.name for f in dataclasses.fields(type(getattr(TrainConfig(), s)))}
-                for s in ("ddpg", "td3", "sac", "survival")}
+    sections = {
+        s: {f.name for f in dataclasses.fields(type(getattr(TrainConfig(), s)))}
+        for s in ("ddpg", "td3", "sac", "survival")
+    }
     out: dict[str, Any] = {}
     for k, v in kwargs.items():
         name = k.replace("-", "_")
@@ -65,8 +78,9 @@ def make_config(algo: str = "so-ddpg", **kwargs: Any) -> TrainConfig:
     return validate(merge(TrainConfig(algo=algo), _nest(algo, kwargs)))  # type: ignore[arg-type]
 
 
-def agent_from_config(cfg: TrainConfig, env: gym.Env, label: Any = None,
-                      avoid: Any = None) -> Agent:
+def agent_from_config(
+    cfg: TrainConfig, env: gym.Env, label: Any = None, avoid: Any = None
+) -> Agent:
     validate(cfg)
     if cfg.survival_enabled:
         from sorl.survival.agent import SurvivalAgent
@@ -77,8 +91,15 @@ def agent_from_config(cfg: TrainConfig, env: gym.Env, label: Any = None,
     return Agent(cfg, env.observation_space, env.action_space)
 
 
-def make_agent(algo: str, env: gym.Env, *, label: Any = None, avoid: Any = None,
-               config: TrainConfig | None = None, **kwargs: Any) -> Agent:
+def make_agent(
+    algo: str,
+    env: gym.Env,
+    *,
+    label: Any = None,
+    avoid: Any = None,
+    config: TrainConfig | None = None,
+    **kwargs: Any,
+) -> Agent:
     """An agent for ``env``: ``make_agent("so-ddpg", env, seed=0, gate="threshold")``.
 
     ``label`` (f(i, n)) and ``avoid`` (f(a) on normalised actions) may be user callables.
@@ -94,9 +115,17 @@ def default_run_dir(cfg: TrainConfig) -> str:
     return str(Path("runs") / f"{cfg.algo}-{env}-s{cfg.seed}-{time.strftime('%Y%m%d-%H%M%S')}")
 
 
-def train(agent: Agent, env: gym.Env, *, steps: int | None = None, episodes: int | None = None,
-          run_dir: str | Path | None = None, resume: bool = False, progress: bool | None = None,
-          eval_env: gym.Env | None = None) -> dict[str, Any]:
+def train(
+    agent: Agent,
+    env: gym.Env,
+    *,
+    steps: int | None = None,
+    episodes: int | None = None,
+    run_dir: str | Path | None = None,
+    resume: bool = False,
+    progress: bool | None = None,
+    eval_env: gym.Env | None = None,
+) -> dict[str, Any]:
     """Train ``agent`` on ``env``; returns the run summary (also in ``RUN_DIR/summary.json``)."""
     from sorl import trainer
 
@@ -110,13 +139,15 @@ def train(agent: Agent, env: gym.Env, *, steps: int | None = None, episodes: int
     if progress is not None:
         changes["progress"] = progress
     cfg = dataclasses.replace(agent.cfg, **changes)
-    cfg = dataclasses.replace(cfg, run_dir=str(run_dir) if run_dir else (cfg.run_dir or
-                                                                        default_run_dir(cfg)))
+    cfg = dataclasses.replace(
+        cfg, run_dir=str(run_dir) if run_dir else (cfg.run_dir or default_run_dir(cfg))
+    )
     validate(cfg)
     rd = Path(cfg.run_dir)
     if not resume and (rd / trainer.CKPT).exists():
-        raise ResumeError(f"{rd} already holds a run; resume it (--resume {rd}) or choose a new "
-                          "--run-dir")
+        raise ResumeError(
+            f"{rd} already holds a run; resume it (--resume {rd}) or choose a new --run-dir"
+        )
     agent.cfg = cfg
     return trainer.run(agent, env, rd, resume=resume, eval_env=eval_env)
 
@@ -132,8 +163,10 @@ def resume_config(run_dir: str | Path, overrides: dict[str, Any]) -> TrainConfig
     diff = [k for k in a if a[k] != b[k] and k not in RESUMABLE]
     if diff:
         k = diff[0]
-        raise ResumeError(f"--resume {rd}: {k} is {a[k]!r} there but {b[k]!r} was given; drop the "
-                          "option or start a new --run-dir")
+        raise ResumeError(
+            f"--resume {rd}: {k} is {a[k]!r} there but {b[k]!r} was given; drop the "
+            "option or start a new --run-dir"
+        )
     return validate(dataclasses.replace(want, run_dir=str(rd)))
 
 

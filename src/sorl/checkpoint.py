@@ -43,8 +43,9 @@ def write_bytes_atomic(path: str | Path, data: bytes) -> None:
 
 def save(path: str | Path, payload: dict[str, Any]) -> None:
     """Pickle ``payload`` (config, agent and trainer state) to ``path`` atomically."""
-    write_bytes_atomic(path, pickle.dumps({"format": FORMAT, **payload},
-                                          protocol=pickle.HIGHEST_PROTOCOL))
+    write_bytes_atomic(
+        path, pickle.dumps({"format": FORMAT, **payload}, protocol=pickle.HIGHEST_PROTOCOL)
+    )
 
 
 def load(path: str | Path) -> dict[str, Any]:
@@ -55,11 +56,13 @@ def load(path: str | Path) -> dict[str, Any]:
         with path.open("rb") as f:
             payload = pickle.load(f)
     except FileNotFoundError:
-        raise CheckpointError(f"no checkpoint at {path}; pass a run directory or a .pkl file") \
-            from None
+        raise CheckpointError(
+            f"no checkpoint at {path}; pass a run directory or a .pkl file"
+        ) from None
     except (pickle.UnpicklingError, EOFError, AttributeError, ImportError) as e:
-        raise CheckpointError(f"checkpoint {path} is unreadable ({e}); use an earlier one") \
-            from None
+        raise CheckpointError(
+            f"checkpoint {path} is unreadable ({e}); use an earlier one"
+        ) from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not a sorl checkpoint (format {FORMAT})")
     return payload

@@ -161,7 +161,9 @@ def coerce(value: Any, tp: Any, name: str) -> Any:
     if origin is Literal:
         choices = get_args(tp)
         if value not in choices:
-            raise ConfigError(f"{name}: unknown value {value!r}; choose one of {', '.join(choices)}")
+            raise ConfigError(
+                f"{name}: unknown value {value!r}; choose one of {', '.join(choices)}"
+            )
         return value
     if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
         args = [a for a in get_args(tp) if a is not type(None)]
@@ -210,9 +212,7 @@ def from_dict(cls: type, data: dict[str, Any], prefix: str = "") -> Any:
     for key, value in data.items():
         name = key.replace("-", "_")
         if name not in known:
-            raise ConfigError(
-                f"unknown setting {prefix}{key!r}; known: {', '.join(sorted(known))}"
-            )
+            raise ConfigError(f"unknown setting {prefix}{key!r}; known: {', '.join(sorted(known))}")
         tp = hints[name]
         if dataclasses.is_dataclass(tp):
             if not isinstance(value, dict):
@@ -313,6 +313,7 @@ def load_toml(path: str | Path) -> dict[str, Any]:
 
 def dump_toml(cfg: TrainConfig) -> str:
     data = to_dict(cfg)
+
     # TOML has no null and no infinity in tomli_w; store them in ways load_toml reads back.
     def clean(d: dict[str, Any]) -> dict[str, Any]:
         out: dict[str, Any] = {}

@@ -21,8 +21,10 @@ class OrnsteinUhlenbeck:
         self.x = self.mu.copy()
 
     def sample(self, scale: float = 1.0) -> np.ndarray:
-        self.x = self.x + self.theta * (self.mu - self.x) + self.sigma * self.rng.standard_normal(
-            self.x.shape
+        self.x = (
+            self.x
+            + self.theta * (self.mu - self.x)
+            + self.sigma * self.rng.standard_normal(self.x.shape)
         )
         return (scale * self.x).astype(np.float32)
 

@@ -21,8 +21,9 @@ class ReplayBuffer:
         self.ptr = 0
         self.size = 0
 
-    def add(self, obs: np.ndarray, act: np.ndarray, rew: float, next_obs: np.ndarray,
-            done: bool) -> None:
+    def add(
+        self, obs: np.ndarray, act: np.ndarray, rew: float, next_obs: np.ndarray, done: bool
+    ) -> None:
         i = self.ptr
         self.obs[i], self.act[i], self.rew[i] = obs, act, rew
         self.next_obs[i], self.done[i] = next_obs, float(done)
@@ -45,9 +46,13 @@ class ReplayBuffer:
         n = self.size
         # Only the filled part is written: a young run's checkpoint stays small.
         return {
-            "obs": self.obs[:n].copy(), "act": self.act[:n].copy(),
-            "rew": self.rew[:n].copy(), "next_obs": self.next_obs[:n].copy(),
-            "done": self.done[:n].copy(), "ptr": self.ptr, "size": n,
+            "obs": self.obs[:n].copy(),
+            "act": self.act[:n].copy(),
+            "rew": self.rew[:n].copy(),
+            "next_obs": self.next_obs[:n].copy(),
+            "done": self.done[:n].copy(),
+            "ptr": self.ptr,
+            "size": n,
         }
 
     def load_state_dict(self, d: dict[str, Any]) -> None:
@@ -80,8 +85,13 @@ class LabelledBuffer:
 
     def state_dict(self) -> dict[str, Any]:
         n = self.size
-        return {"obs": self.obs[:n].copy(), "act": self.act[:n].copy(),
-                "label": self.label[:n].copy(), "ptr": self.ptr, "size": n}
+        return {
+            "obs": self.obs[:n].copy(),
+            "act": self.act[:n].copy(),
+            "label": self.label[:n].copy(),
+            "ptr": self.ptr,
+            "size": n,
+        }
 
     def load_state_dict(self, d: dict[str, Any]) -> None:
         n = int(d["size"])

@@ -43,13 +43,16 @@ def episode_seed(seed: int, episode: int, stream: int = 0) -> int:
 def _check_obs(obs: Any, where: str) -> np.ndarray:
     o = np.asarray(obs, np.float32)
     if not np.all(np.isfinite(o)):
-        raise EnvError(f"observation has NaN or inf {where}; fix the environment or wrap it with "
-                       "a sanitising observation wrapper")
+        raise EnvError(
+            f"observation has NaN or inf {where}; fix the environment or wrap it with "
+            "a sanitising observation wrapper"
+        )
     return o
 
 
-def evaluate(agent: Agent, env: gym.Env, episodes: int, seed: int, index: int,
-             gate: bool = False) -> dict[str, Any]:
+def evaluate(
+    agent: Agent, env: gym.Env, episodes: int, seed: int, index: int, gate: bool = False
+) -> dict[str, Any]:
     """Deterministic episodes without noise (and, with ``gate``, through the survival gate)."""
     from sorl.survival.agent import GateMemory
 
@@ -76,8 +79,10 @@ def evaluate(agent: Agent, env: gym.Env, episodes: int, seed: int, index: int,
         survived.append(bool(trunc and not term and not info.get("sim_failure")))
         fired.append(f)
     return {
-        "return": float(np.mean(rets)), "length": float(np.mean(lens)),
-        "survived": float(np.mean(survived)), "gate_activations": float(np.mean(fired)),
+        "return": float(np.mean(rets)),
+        "length": float(np.mean(lens)),
+        "survived": float(np.mean(survived)),
+        "gate_activations": float(np.mean(fired)),
         "returns": rets,
     }
 
@@ -88,8 +93,13 @@ def _budget_left(cfg: Any, prog: Progress) -> bool:
     return not (cfg.episodes and prog.episode >= cfg.episodes)
 
 
-def run(agent: Agent, env: gym.Env, run_dir: str | Path, resume: bool = False,
-        eval_env: gym.Env | None = None) -> dict[str, Any]:
+def run(
+    agent: Agent,
+    env: gym.Env,
+    run_dir: str | Path,
+    resume: bool = False,
+    eval_env: gym.Env | None = None,
+) -> dict[str, Any]:
     """Train ``agent`` on ``env`` under ``agent.cfg``; write logs and checkpoints in ``run_dir``.
 
     With ``resume`` the run directory's latest checkpoint is loaded first; the logs are cut back
@@ -113,16 +123,23 @@ def run(agent: Agent, env: gym.Env, run_dir: str | Path, resume: bool = False,
         episodes_log.truncate(0)
         evals_log.truncate(0)
     checkpoint.write_bytes_atomic(rd / "config.toml", dump_toml(cfg).encode())
-    scalars = Scalars(rd / "tb" if cfg.tensorboard else None,
-                      purge_step=prog.step if resume else None)
+    scalars = Scalars(
+        rd / "tb" if cfg.tensorboard else None, purge_step=prog.step if resume else None
+    )
     eval_env = eval_env if eval_env is not None else env
 
     def save() -> None:
         episodes_log.sync()
         evals_log.sync()
-        checkpoint.save(ckpt, {"config": cfg, "agent": agent.state_dict(),
-                               "progress": dataclasses.asdict(prog),
-                               "spaces": (agent.obs_dim, agent.low, agent.high)})
+        checkpoint.save(
+            ckpt,
+            {
+                "config": cfg,
+                "agent": agent.state_dict(),
+                "progress": dataclasses.asdict(prog),
+                "spaces": (agent.obs_dim, agent.low, agent.high),
+            },
+        )
 
     bar = _ProgressBar(cfg, prog)
     t0 = time.perf_counter() - prog.wall_s
@@ -143,8 +160,15 @@ def run(agent: Agent, env: gym.Env, run_dir: str | Path, resume: bool = False,
             prog.episode += 1
             rec["wall_s"] = round(time.perf_counter() - t0, 3)
             episodes_log.write(rec)
-            for k in ("return", "length", "gate_activations", "mean_danger", "danger_loss",
-                      "critic_loss", "actor_loss"):
+            for k in (
+                "return",
+                "length",
+                "gate_activations",
+                "mean_danger",
+                "danger_loss",
+                "critic_loss",
+                "actor_loss",
+            ):
                 scalars.add(f"train/{k}", rec.get(k), prog.step)
             if cfg.eval_every and prog.episode % cfg.eval_every == 0:
                 last_eval = _eval(agent, eval_env, cfg, prog, evals_log, scalars)
@@ -172,15 +196,22 @@ def run(agent: Agent, env: gym.Env, run_dir: str | Path, resume: bool = False,
     episodes_log.close()
     evals_log.close()
     summary = {
-        "run_dir": str(rd), "algo": cfg.algo, "env": cfg.env, "seed": cfg.seed,
-        "episodes": prog.episode, "steps": prog.step, "updates": agent.updates,
-        "wall_s": round(prog.wall_s, 2), "stop_reason": prog.stop_reason,
-        "last_eval": None if last_eval is None else {
-            k: v for k, v in last_eval.items() if k != "returns"
-        },
+        "run_dir": str(rd),
+        "algo": cfg.algo,
+        "env": cfg.env,
+        "seed": cfg.seed,
+        "episodes": prog.episode,
+        "steps": prog.step,
+        "updates": agent.updates,
+        "wall_s": round(prog.wall_s, 2),
+        "stop_reason": prog.stop_reason,
+        "last_eval": None
+        if last_eval is None
+        else {k: v for k, v in last_eval.items() if k != "returns"},
     }
-    checkpoint.write_bytes_atomic(rd / "summary.json", (json.dumps(summary, indent=2) + "\n")
-                                  .encode())
+    checkpoint.write_bytes_atomic(
+        rd / "summary.json", (json.dumps(summary, indent=2) + "\n").encode()
+    )
     return summary
 
 
@@ -209,8 +240,12 @@ def _episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress) -> dict[str, 
         return {"interrupted": True}
     stats = agent.end_episode(bool(term), bool(trunc), info)
     rec: dict[str, Any] = {
-        "episode": prog.episode, "step": prog.step, "return": ret, "length": n,
-        "terminated": bool(term), "truncated": bool(trunc),
+        "episode": prog.episode,
+        "step": prog.step,
+        "return": ret,
+        "length": n,
+        "terminated": bool(term),
+        "truncated": bool(trunc),
     }
     if info.get("termination") is not None:
         rec["termination"] = info["termination"]
@@ -220,18 +255,28 @@ def _episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress) -> dict[str, 
     return rec
 
 
-def _eval(agent: Agent, env: gym.Env, cfg: Any, prog: Progress, log: JsonLines,
-          scalars: Scalars) -> dict[str, Any]:
+def _eval(
+    agent: Agent, env: gym.Env, cfg: Any, prog: Progress, log: JsonLines, scalars: Scalars
+) -> dict[str, Any]:
     ev = evaluate(agent, env, cfg.eval_episodes, cfg.seed, prog.evals)
     rec: dict[str, Any] = {
-        "eval": prog.evals, "episode": prog.episode, "step": prog.step,
-        "eval_return": ev["return"], "eval_length": ev["length"], "eval_survived": ev["survived"],
+        "eval": prog.evals,
+        "episode": prog.episode,
+        "step": prog.step,
+        "eval_return": ev["return"],
+        "eval_length": ev["length"],
+        "eval_survived": ev["survived"],
     }
     if agent.survival:
         evg = evaluate(agent, env, cfg.eval_episodes, cfg.seed, prog.evals, gate=True)
-        rec.update({"eval_return_gated": evg["return"], "eval_length_gated": evg["length"],
-                    "eval_survived_gated": evg["survived"],
-                    "eval_gate_activations": evg["gate_activations"]})
+        rec.update(
+            {
+                "eval_return_gated": evg["return"],
+                "eval_length_gated": evg["length"],
+                "eval_survived_gated": evg["survived"],
+                "eval_gate_activations": evg["gate_activations"],
+            }
+        )
     prog.evals += 1
     prog.eval_lines += 1
     log.write(rec)
@@ -266,9 +311,15 @@ class _ProgressBar:
 
         self._by_steps = bool(cfg.steps)
         total = cfg.steps if cfg.steps else cfg.episodes
-        self._p = Progress(TextColumn(f"[bold]{cfg.algo}[/] {cfg.env} s{cfg.seed}"), BarColumn(),
-                           MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn(),
-                           TextColumn("{task.fields[info]}"), transient=False)
+        self._p = Progress(
+            TextColumn(f"[bold]{cfg.algo}[/] {cfg.env} s{cfg.seed}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+            TextColumn("{task.fields[info]}"),
+            transient=False,
+        )
         self._p.start()
         done = prog.step if self._by_steps else prog.episode
         self._task = self._p.add_task("train", total=total, completed=done, info="")
@@ -279,8 +330,9 @@ class _ProgressBar:
         info = f"ep {rec['episode'] + 1} ret {rec['return']:.1f} len {rec['length']}"
         if ev is not None:
             info += f" | eval {ev['return']:.1f}"
-        self._p.update(self._task, completed=rec["step"] if self._by_steps else rec["episode"] + 1,
-                       info=info)
+        self._p.update(
+            self._task, completed=rec["step"] if self._by_steps else rec["episode"] + 1, info=info
+        )
 
     def close(self) -> None:
         if self._p is not None:

@@ -64,8 +64,12 @@ def make(cfg: DDPGConfig, obs_dim: int, act_dim: int) -> Algorithm:
         ua, aopt = actor_tx.update(ga, state.actor_opt, state.actor)
         pa = optax.apply_updates(state.actor, ua)
         new = DDPGState(
-            pa, pc, polyak(state.actor_target, pa, cfg.tau),
-            polyak(state.critic_target, pc, cfg.tau), aopt, copt,
+            pa,
+            pc,
+            polyak(state.actor_target, pa, cfg.tau),
+            polyak(state.critic_target, pc, cfg.tau),
+            aopt,
+            copt,
         )
         return new, {"critic_loss": lc, "actor_loss": la}
 

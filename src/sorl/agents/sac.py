@@ -28,9 +28,7 @@ def _sample(mean: jax.Array, log_std: jax.Array, key: jax.Array) -> tuple[jax.Ar
     std = jnp.exp(log_std)
     u = mean + std * jax.random.normal(key, mean.shape)
     a = jnp.tanh(u)
-    logp = jnp.sum(
-        -0.5 * ((u - mean) / std) ** 2 - log_std - 0.5 * jnp.log(2 * jnp.pi), axis=-1
-    )
+    logp = jnp.sum(-0.5 * ((u - mean) / std) ** 2 - log_std - 0.5 * jnp.log(2 * jnp.pi), axis=-1)
     # log(1 - tanh(u)^2) written stably
     logp -= jnp.sum(2 * (jnp.log(2.0) - u - jax.nn.softplus(-2 * u)), axis=-1)
     return a, logp
@@ -91,11 +89,12 @@ def make(cfg: SACConfig, obs_dim: int, act_dim: int) -> Algorithm:
         def alpha_loss(log_alpha: jax.Array) -> jax.Array:
             return -jnp.mean(log_alpha * jax.lax.stop_gradient(logp + target_entropy))
 
-        lal, gal = jax.value_and_grad(alpha_loss)(state.log_alpha)
+        _, gal = jax.value_and_grad(alpha_loss)(state.log_alpha)
         ual, alopt = alpha_tx.update(gal, state.alpha_opt, state.log_alpha)
         log_alpha = optax.apply_updates(state.log_alpha, ual)
-        new = SACState(pa, pc, polyak(state.critic_target, pc, cfg.tau), log_alpha, aopt, copt,
-                       alopt)
+        new = SACState(
+            pa, pc, polyak(state.critic_target, pc, cfg.tau), log_alpha, aopt, copt, alopt
+        )
         return new, {"critic_loss": lc, "actor_loss": la, "alpha": jnp.exp(log_alpha)}
 
     return Algorithm("sac", init, act, policy, update, False, cfg.batch_size, cfg.buffer_size)

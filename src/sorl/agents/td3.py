@@ -35,8 +35,9 @@ def make(cfg: TD3Config, obs_dim: int, act_dim: int) -> Algorithm:
         a = jnp.zeros((1, act_dim))
         pa = actor.init(ka, o)
         pc = critic.init(kc, o, a)
-        return TD3State(pa, pc, pa, pc, actor_tx.init(pa), critic_tx.init(pc),
-                        jnp.zeros((), jnp.int32))
+        return TD3State(
+            pa, pc, pa, pc, actor_tx.init(pa), critic_tx.init(pc), jnp.zeros((), jnp.int32)
+        )
 
     def policy(state: TD3State, obs: jax.Array) -> jax.Array:
         return actor.apply(state.actor, obs)
@@ -46,8 +47,11 @@ def make(cfg: TD3Config, obs_dim: int, act_dim: int) -> Algorithm:
         return actor.apply(state.actor, obs)
 
     def update(state: TD3State, b: Batch, key: jax.Array) -> tuple[TD3State, Metrics]:
-        noise = jnp.clip(cfg.target_noise * jax.random.normal(key, b["act"].shape),
-                         -cfg.noise_clip, cfg.noise_clip)
+        noise = jnp.clip(
+            cfg.target_noise * jax.random.normal(key, b["act"].shape),
+            -cfg.noise_clip,
+            cfg.noise_clip,
+        )
         next_a = jnp.clip(actor.apply(state.actor_target, b["next_obs"]) + noise, -1.0, 1.0)
         q_next = jnp.min(critic.apply(state.critic_target, b["next_obs"], next_a), axis=0)
         y = jax.lax.stop_gradient(b["rew"] + cfg.gamma * (1.0 - b["done"]) * q_next)
@@ -67,12 +71,22 @@ def make(cfg: TD3Config, obs_dim: int, act_dim: int) -> Algorithm:
             la, ga = jax.value_and_grad(actor_loss)(state.actor)
             ua, aopt = actor_tx.update(ga, state.actor_opt, state.actor)
             pa = optax.apply_updates(state.actor, ua)
-            return (pa, aopt, polyak(state.actor_target, pa, cfg.tau),
-                    polyak(state.critic_target, pc, cfg.tau), la)
+            return (
+                pa,
+                aopt,
+                polyak(state.actor_target, pa, cfg.tau),
+                polyak(state.critic_target, pc, cfg.tau),
+                la,
+            )
 
         def skip(_: None) -> tuple[dict, optax.OptState, dict, dict, jax.Array]:
-            return (state.actor, state.actor_opt, state.actor_target, state.critic_target,
-                    jnp.zeros(()))
+            return (
+                state.actor,
+                state.actor_opt,
+                state.actor_target,
+                state.critic_target,
+                jnp.zeros(()),
+            )
 
         pa, aopt, at, ct, la = jax.lax.cond(
             (state.step + 1) % cfg.policy_delay == 0, actor_step, skip, None

@@ -42,8 +42,14 @@ class SurvivalAgent(Agent):
 
     survival = True
 
-    def __init__(self, cfg: TrainConfig, obs_space: gym.Space, act_space: gym.Space,
-                 label: Any = None, avoid: Any = None):
+    def __init__(
+        self,
+        cfg: TrainConfig,
+        obs_space: gym.Space,
+        act_space: gym.Space,
+        label: Any = None,
+        avoid: Any = None,
+    ):
         super().__init__(cfg, obs_space, act_space)
         sc = cfg.survival
         self.label_fn = labels.get(label if label is not None else sc.label)
@@ -67,29 +73,46 @@ class SurvivalAgent(Agent):
         dupdate = self.danger.update
         k_cand, sigma = sc.min_danger_candidates, sc.min_danger_sigma
 
-        def so_explore(state: Any, dparams: Any, obs: jax.Array, prev_obs: jax.Array,
-                       prev_act: jax.Array, noise: jax.Array, rand_a: jax.Array,
-                       use_rand: jax.Array, key: jax.Array) -> tuple[jax.Array, ...]:
+        def so_explore(
+            state: Any,
+            dparams: Any,
+            obs: jax.Array,
+            prev_obs: jax.Array,
+            prev_act: jax.Array,
+            noise: jax.Array,
+            rand_a: jax.Array,
+            use_rand: jax.Array,
+            key: jax.Array,
+        ) -> tuple[jax.Array, ...]:
             a, key = explore_fn(state, obs, noise, rand_a, use_rand, key)
             key, kc = jax.random.split(key)
             d_prev = predict(dparams, prev_obs[None], prev_act[None])[0]
             d_prop = predict(dparams, obs[None], a[None])[0]
-            a_min = avoidance.min_danger(lambda o, c: predict(dparams, o, c), obs, a, kc, k_cand,
-                                         sigma)
+            a_min = avoidance.min_danger(
+                lambda o, c: predict(dparams, o, c), obs, a, kc, k_cand, sigma
+            )
             return a, d_prev, d_prop, a_min, key
 
-        def so_policy(state: Any, dparams: Any, obs: jax.Array, prev_obs: jax.Array,
-                      prev_act: jax.Array, key: jax.Array) -> tuple[jax.Array, ...]:
+        def so_policy(
+            state: Any,
+            dparams: Any,
+            obs: jax.Array,
+            prev_obs: jax.Array,
+            prev_act: jax.Array,
+            key: jax.Array,
+        ) -> tuple[jax.Array, ...]:
             a = self.algo.policy(state, obs[None])[0]
             key, kc = jax.random.split(key)
             d_prev = predict(dparams, prev_obs[None], prev_act[None])[0]
             d_prop = predict(dparams, obs[None], a[None])[0]
-            a_min = avoidance.min_danger(lambda o, c: predict(dparams, o, c), obs, a, kc, k_cand,
-                                         sigma)
+            a_min = avoidance.min_danger(
+                lambda o, c: predict(dparams, o, c), obs, a, kc, k_cand, sigma
+            )
             return a, d_prev, d_prop, a_min, key
 
-        def so_update(state: Any, batch: dict, key: jax.Array, ds: Any,
-                      dbatch: dict) -> tuple[Any, ...]:
+        def so_update(
+            state: Any, batch: dict, key: jax.Array, ds: Any, dbatch: dict
+        ) -> tuple[Any, ...]:
             state, m, key = update_fn(state, batch, key)
             ds, dl = dupdate(ds, dbatch)
             return state, m, key, ds, dl
@@ -111,12 +134,14 @@ class SurvivalAgent(Agent):
         if sc.avoid == "negate":
             return -a
         if sc.avoid == "brake":
-            return np.asarray(avoidance.brake(a, sc.brake_throttle_dims, sc.brake_dims,
-                                              sc.brake_value))
+            return np.asarray(
+                avoidance.brake(a, sc.brake_throttle_dims, sc.brake_dims, sc.brake_value)
+            )
         return a_min
 
-    def _decide(self, a: np.ndarray, d_prev: float, d_prop: float, a_min: np.ndarray,
-                mem: GateMemory) -> tuple[np.ndarray, bool, float]:
+    def _decide(
+        self, a: np.ndarray, d_prev: float, d_prop: float, a_min: np.ndarray, mem: GateMemory
+    ) -> tuple[np.ndarray, bool, float]:
         sc = self.cfg.survival
         has_prev = mem.obs is not None
         d = d_prev if sc.gate_on == "previous" else d_prop
@@ -169,8 +194,15 @@ class SurvivalAgent(Agent):
     def _stored_action(self, executed: np.ndarray) -> np.ndarray:
         return self._proposed if self.cfg.survival.store == "proposed" else executed
 
-    def observe(self, obs: np.ndarray, action: np.ndarray, reward: float, next_obs: np.ndarray,
-                terminated: bool, truncated: bool) -> None:
+    def observe(
+        self,
+        obs: np.ndarray,
+        action: np.ndarray,
+        reward: float,
+        next_obs: np.ndarray,
+        terminated: bool,
+        truncated: bool,
+    ) -> None:
         stored = self._stored_action(action)
         super().observe(obs, action, reward, next_obs, terminated, truncated)
         self._ep_obs.append(np.asarray(obs, np.float32))
@@ -206,7 +238,9 @@ class SurvivalAgent(Agent):
         self.mem = GateMemory()
         self._ep_obs, self._ep_act, self._ep_fired, self._ep_d = [], [], 0, []
 
-    def end_episode(self, terminated: bool, truncated: bool, info: dict[str, Any]) -> dict[str, Any]:
+    def end_episode(
+        self, terminated: bool, truncated: bool, info: dict[str, Any]
+    ) -> dict[str, Any]:
         """Label the episode's pairs: f_d(i, n) on early termination, 0 (or skip) on survival."""
         n = len(self._ep_obs)
         labelled = 0
@@ -215,11 +249,15 @@ class SurvivalAgent(Agent):
             self.labelled.extend(np.stack(self._ep_obs), np.stack(self._ep_act), y)
             self.terminations += 1
             labelled = n
-        elif n and truncated and not info.get("sim_failure") and (
-            self.cfg.survival.survived == "zero"
+        elif (
+            n
+            and truncated
+            and not info.get("sim_failure")
+            and (self.cfg.survival.survived == "zero")
         ):
-            self.labelled.extend(np.stack(self._ep_obs), np.stack(self._ep_act),
-                                 np.zeros(n, np.float32))
+            self.labelled.extend(
+                np.stack(self._ep_obs), np.stack(self._ep_act), np.zeros(n, np.float32)
+            )
             labelled = n
         stats = {
             "gate_activations": int(self._ep_fired),

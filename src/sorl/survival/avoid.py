@@ -25,8 +25,9 @@ def reflect(a: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
     return np.asarray(low) + np.asarray(high) - np.asarray(a)
 
 
-def brake(a: jnp.ndarray, throttle_dims: Sequence[int], brake_dims: Sequence[int],
-          brake_value: float) -> jnp.ndarray:
+def brake(
+    a: jnp.ndarray, throttle_dims: Sequence[int], brake_dims: Sequence[int], brake_value: float
+) -> jnp.ndarray:
     """Keep steering, cut the throttle to its lowest value, press the brake to ``brake_value``.
 
     ``brake_value`` is a fraction of the brake's range (0: released, 1: full).
@@ -39,8 +40,14 @@ def brake(a: jnp.ndarray, throttle_dims: Sequence[int], brake_dims: Sequence[int
     return out
 
 
-def min_danger(predict: Callable[[jnp.ndarray, jnp.ndarray], jnp.ndarray], obs: jnp.ndarray,
-               a: jnp.ndarray, key: jax.Array, k: int, sigma: float) -> jnp.ndarray:
+def min_danger(
+    predict: Callable[[jnp.ndarray, jnp.ndarray], jnp.ndarray],
+    obs: jnp.ndarray,
+    a: jnp.ndarray,
+    key: jax.Array,
+    k: int,
+    sigma: float,
+) -> jnp.ndarray:
     """Among the proposal, its negation and k-2 perturbations of it, the one of lowest D(s, ·)."""
     noise = sigma * jax.random.normal(key, (max(k - 2, 0), a.shape[-1]))
     cands = jnp.concatenate([a[None], -a[None], jnp.clip(a[None] + noise, -1.0, 1.0)], 0)

@@ -14,8 +14,9 @@ import jax.numpy as jnp
 RULES = ("paper", "threshold", "both")
 
 
-def in_danger(rule: str, d: jnp.ndarray | float, reward: jnp.ndarray | float,
-              threshold: float) -> jnp.ndarray:
+def in_danger(
+    rule: str, d: jnp.ndarray | float, reward: jnp.ndarray | float, threshold: float
+) -> jnp.ndarray:
     """Truth value of the gate for danger ``d`` and previous reward ``reward``."""
     above_reward = jnp.asarray(d) > jnp.asarray(reward)
     above_threshold = jnp.asarray(d) > threshold

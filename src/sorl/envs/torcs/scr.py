@@ -27,6 +27,7 @@ __all__ = [
     "SensorParser",
     "format_action",
     "format_init",
+    "format_sensors",
     "parse_action",
     "parse_groups",
     "parse_init",
@@ -256,6 +257,15 @@ def format_action(
 def parse_action(data: bytes | str) -> dict[str, float]:
     """Parse an action message into ``{field: value}`` (first value of each group)."""
     return {k: v[0] for k, v in parse_groups(data).items()}
+
+
+def format_sensors(sensors: Mapping[str, float | Iterable[float]]) -> bytes:
+    """Format an observation (server side; used by test servers and tools)."""
+    parts = []
+    for name, v in sensors.items():
+        vals = [v] if isinstance(v, int | float) else list(v)
+        parts.append(f"({name} {' '.join(_num(x) for x in vals)})")
+    return "".join(parts).encode("ascii")
 
 
 def format_init(angles: Sequence[float] = DEFAULT_ANGLES, client_id: str = "SCR") -> bytes:

@@ -1,0 +1,219 @@
+"""The ``sorl`` command line: train, evaluate, torcs, reproduce, report.
+
+Every ``train`` option is a field of :class:`sorl.config.TrainConfig`; nested ones are spelled
+``--section.field`` (``--ddpg.actor-lr 1e-4``, ``--survival.gate threshold``). ``--config FILE``
+reads a TOML file first; options on the command line win. Errors are one line, exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import tomllib
+import typing
+from pathlib import Path
+from typing import Any, Literal, get_args, get_origin
+
+from sorl.config import TrainConfig, coerce, from_dict, load_toml, merge, validate
+from sorl.errors import ConfigError, SorlError
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> typing.NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _add_fields(p: argparse.ArgumentParser, cls: type, prefix: str = "") -> None:
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        tp = hints[f.name]
+        key = prefix + f.name
+        if dataclasses.is_dataclass(tp):
+            g = p.add_argument_group(
+                f"{f.name} ({tp.__doc__.splitlines()[0] if tp.__doc__ else ''})"
+            )
+            _add_fields(g, tp, key + ".")  # type: ignore[arg-type]
+            continue
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+        kw: dict[str, Any] = {"dest": key, "default": None, "help": f"(default: {default})"}
+        if get_origin(tp) is Literal:
+            kw["choices"] = get_args(tp)
+            kw["metavar"] = "{" + ",".join(get_args(tp)) + "}"
+        elif get_origin(tp) is tuple:
+            kw["nargs"] = "+"
+            kw["metavar"] = "V"
+        elif get_origin(tp) is dict or tp is dict:
+            kw["nargs"] = "*"
+            kw["metavar"] = "KEY=VALUE"
+        elif tp is bool:
+            kw["metavar"] = "{true,false}"
+        else:
+            kw["metavar"] = getattr(tp, "__name__", "V").upper()
+        p.add_argument(_flag(prefix + f.name), **kw)
+
+
+def _kv(items: list[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for it in items:
+        if "=" not in it:
+            raise ConfigError(f"env_kwargs: expected KEY=VALUE, got {it!r}")
+        k, v = it.split("=", 1)
+        try:
+            out[k] = tomllib.loads(f"v = {v}")["v"]
+        except tomllib.TOMLDecodeError:
+            out[k] = v
+    return out
+
+
+def _overrides(ns: argparse.Namespace) -> dict[str, Any]:
+    """Nested dict of the options actually given on the command line."""
+    hints = typing.get_type_hints(TrainConfig)
+    out: dict[str, Any] = {}
+    for key, value in vars(ns).items():
+        if value is None or key in ("config", "resume", "command"):
+            continue
+        parts = key.split(".")
+        if parts[0] not in hints:
+            continue
+        if key == "env_kwargs":
+            value = _kv(value)
+        elif len(parts) == 1:
+            value = coerce(value, hints[key], key)
+        node = out
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = value
+    return out
+
+
+def _train(argv: list[str]) -> int:
+    p = _Parser(prog="sorl train", description="Train an agent (any Gymnasium Box-action env).")
+    p.add_argument("--config", help="TOML file of settings (command-line options win)")
+    p.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR")
+    _add_fields(p, TrainConfig)
+    ns = p.parse_args(argv)
+    from sorl import api
+
+    file = load_toml(ns.config) if ns.config else {}
+    over = _overrides(ns)
+    if ns.resume:
+        merged: dict[str, Any] = {}
+        for src in (file, over):
+            for k, v in src.items():
+                merged[k] = {**merged.get(k, {}), **v} if isinstance(v, dict) else v
+        cfg = api.resume_config(ns.resume, merged)
+    else:
+        cfg = validate(merge(merge(TrainConfig(), file) if file else TrainConfig(), over))
+        if not cfg.run_dir:
+            cfg = dataclasses.replace(cfg, run_dir=api.default_run_dir(cfg))
+    env = api.make_env(cfg.env, **cfg.env_kwargs)
+    try:
+        agent = api.agent_from_config(cfg, env)
+        print(
+            f"sorl: training {cfg.algo} on {cfg.env} (seed {cfg.seed}) -> {cfg.run_dir}",
+            file=sys.stderr,
+        )
+        try:
+            summary = api.train(agent, env, run_dir=cfg.run_dir, resume=bool(ns.resume))
+        except KeyboardInterrupt:
+            print(
+                f"sorl: interrupted; checkpoint saved, continue with: sorl train --resume "
+                f"{cfg.run_dir}",
+                file=sys.stderr,
+            )
+            return 130
+    finally:
+        env.close()
+    _print_summary(summary)
+    try:
+        from sorl.plots import learning_curve
+
+        png = learning_curve(cfg.run_dir)
+        print(f"sorl: learning curve {png}", file=sys.stderr)
+    except Exception as e:  # a plot must never fail a finished run
+        print(f"sorl: could not draw the learning curve ({e})", file=sys.stderr)
+    return 0
+
+
+def _print_summary(summary: dict[str, Any]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title="sorl run summary", show_header=False)
+    for k, v in summary.items():
+        if isinstance(v, dict):
+            v = ", ".join(
+                f"{a}={b:.3g}" if isinstance(b, float) else f"{a}={b}" for a, b in v.items()
+            )
+        t.add_row(k, str(v))
+    Console(stderr=True).print(t)
+    print(json.dumps(summary))
+
+
+def _evaluate(argv: list[str]) -> int:
+    p = _Parser(prog="sorl evaluate", description="Evaluate a trained agent without noise.")
+    p.add_argument("run_dir", help="a run directory or checkpoint file")
+    p.add_argument("--episodes", type=int, default=5)
+    p.add_argument("--gate", action="store_true", help="act through the survival gate")
+    p.add_argument("--seed", type=int, default=12345)
+    ns = p.parse_args(argv)
+    if ns.episodes < 1:
+        p.error("--episodes must be >= 1")
+    from sorl import api, checkpoint
+    from sorl.trainer import evaluate
+
+    payload = checkpoint.load(ns.run_dir)
+    cfg = payload["config"]
+    env = api.make_env(cfg.env, **cfg.env_kwargs)
+    try:
+        agent = api.load(ns.run_dir, env)
+        if ns.gate and not agent.survival:
+            p.error(f"--gate needs a survival agent; {cfg.algo} has no gate")
+        ev = evaluate(agent, env, ns.episodes, ns.seed, 0, gate=ns.gate)
+    finally:
+        env.close()
+    print(json.dumps({"run": str(ns.run_dir), "algo": cfg.algo, "env": cfg.env, **ev}))
+    return 0
+
+
+def _torcs(argv: list[str]) -> int:
+    from sorl.envs.torcs.commands import main as torcs_main
+
+    return torcs_main(argv)
+
+
+COMMANDS = {"train": _train, "evaluate": _evaluate, "torcs": _torcs}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print("usage: sorl {" + ",".join(COMMANDS) + "} ...\n\n" + (__doc__ or ""))
+        return 0 if argv else 2
+    if argv[0] in ("-V", "--version"):
+        from sorl import __version__
+
+        print(f"sorl {__version__}")
+        return 0
+    cmd = COMMANDS.get(argv[0])
+    if cmd is None:
+        print(
+            f"sorl: error: unknown command {argv[0]!r}; choose one of {', '.join(COMMANDS)}",
+            file=sys.stderr,
+        )
+        return 2
+    try:
+        return cmd(argv[1:])
+    except SorlError as e:
+        print(f"sorl {argv[0]}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
