@@ -299,7 +299,12 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
         except _SimFailure as exc:
             self._done = True
             self.sim_failures += 1
-            log.warning("TORCS %s on port %d; relaunching on reset", exc.reason, self.port)
+            output = self._proc.output(600) if self._proc is not None else ""
+            if self._proc is not None and not self._proc.alive():
+                output = f"exit status {self._proc.proc.returncode}; " + output
+            log.warning(
+                "TORCS %s on port %d (relaunching on reset): %s", exc.reason, self.port, output
+            )
             self._kill()
             info.update(termination=None, sim_failure=exc.reason, sensors=self._sensors)
             return self._obs, 0.0, False, True, self._info(info)

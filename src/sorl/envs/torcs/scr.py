@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import math
+import select
 import socket
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -337,6 +338,8 @@ class ScrClient:
         self._parser = SensorParser()
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.connect(self.address)
+        self._poller = select.poll()
+        self._poller.register(self._sock, select.POLLIN)
         self._timeout: float | None = -1.0
 
     # -- plumbing ---------------------------------------------------------------------------
@@ -451,12 +454,12 @@ class ScrClient:
                 if data is None:
                     continue
             else:
-                # Drain without blocking: anything queued behind `best` is newer.
-                try:
-                    data = self._sock.recv(MAX_DATAGRAM + 1, socket.MSG_DONTWAIT)
-                except (BlockingIOError, InterruptedError):
+                # Drain: anything queued behind `best` is newer. (A socket with a timeout polls
+                # before recv even with MSG_DONTWAIT, so ask poll(0) first: one cheap syscall.)
+                if not self._poller.poll(0):
                     break
-                except ConnectionRefusedError:
+                data = self._recv(0.0)
+                if data is None:
                     break
             obs = self._classify(data)
             if obs is None:
