@@ -211,7 +211,8 @@ class Agent:
     def load_state_dict(self, d: dict[str, Any]) -> None:
         if d["algo"] != self.cfg.algo:
             raise CheckpointError(
-                f"checkpoint is for {d['algo']}, not {self.cfg.algo}; load it with --algo {d['algo']}"
+                f"checkpoint is for {d['algo']}, not {self.cfg.algo}; "
+                f"load it with --algo {d['algo']}"
             )
         treedef = jax.tree.structure(self.state)
         leaves = jax.tree.leaves(d["state"])

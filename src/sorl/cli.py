@@ -13,10 +13,9 @@ import json
 import sys
 import tomllib
 import typing
-from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
 
-from sorl.config import TrainConfig, coerce, from_dict, load_toml, merge, validate
+from sorl.config import TrainConfig, coerce, load_toml, merge, validate
 from sorl.errors import ConfigError, SorlError
 
 

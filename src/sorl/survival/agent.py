@@ -33,6 +33,14 @@ class GateMemory:
     reward: float = 0.0
 
 
+def _head_tail(d: list[float]) -> tuple[float | None, float | None]:
+    """Mean D over the first 4/5 of an episode's steps and over its final fifth."""
+    if len(d) < 5:
+        return None, None
+    cut = int(0.8 * len(d))
+    return float(np.mean(d[:cut])), float(np.mean(d[cut:]))
+
+
 class SurvivalAgent(Agent):
     """A base agent plus the NA function, labels, gate and avoidance.
 
@@ -259,8 +267,11 @@ class SurvivalAgent(Agent):
                 np.stack(self._ep_obs), np.stack(self._ep_act), np.zeros(n, np.float32)
             )
             labelled = n
+        head, tail = _head_tail(self._ep_d)
         stats = {
             "gate_activations": int(self._ep_fired),
+            "danger_head": head,
+            "danger_tail": tail,
             "mean_danger": float(np.mean(self._ep_d)) if self._ep_d else None,
             "max_danger": float(np.max(self._ep_d)) if self._ep_d else None,
             "labelled": labelled,
