@@ -104,7 +104,7 @@ def test_init_roundtrip() -> None:
         scr.parse_init(b"(angle 1)")
 
 
-def _steps(n: int):  # noqa: ANN202
+def _steps(n: int):
     def script(step: int, last: object) -> dict | None:
         return sensors(speedX=float(step)) if step < n else None
 
