@@ -30,6 +30,7 @@ say() { echo "install-torcs: $*"; }
 REPO=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 ROBOT_DIR="$REPO/torcs/sorlbridge"
 H="${SORL_TORCS_HOME:-${XDG_CACHE_HOME:-$HOME/.cache}/sorl/torcs}"
+APT_ETC="${SORL_APT_ETC:-/etc/apt}"   # where the machine's apt sources live (tests override it)
 PACKAGES=(torcs torcs-data libplib-dev)
 BUILD_TOOLS=(g++ make xz-utils)
 did_work=0
@@ -83,12 +84,15 @@ if [ "$(cat "$HEADERS_OK" 2>/dev/null || true)" != "$SRC_VERSION" ]; then
         "$SRC_ROOT/dl"
     # deb-src entries derived from the machine's Debian sources (deb822 and classic formats).
     : > "$APT_DIR/sources.list"
-    for f in /etc/apt/sources.list /etc/apt/sources.list.d/*.list; do
+    if [ -n "${SORL_TORCS_DEBSRC:-}" ]; then  # explicit one-line entry, e.g. for odd mirrors
+        echo "$SORL_TORCS_DEBSRC" > "$APT_DIR/sources.list"
+    fi
+    for f in "$APT_ETC"/sources.list "$APT_ETC"/sources.list.d/*.list; do
         [ -f "$f" ] || continue
         awk '/^[ \t]*deb[ \t]/ && /debian/ { sub(/^[ \t]*deb/, "deb-src"); print }' "$f" \
             >> "$APT_DIR/sources.list"
     done
-    for f in /etc/apt/sources.list.d/*.sources; do
+    for f in "$APT_ETC"/sources.list.d/*.sources; do
         [ -f "$f" ] || continue
         # Paragraph mode: keep enabled "deb" stanzas on Debian URIs, turn them into deb-src.
         awk 'BEGIN { RS = ""; ORS = "\n\n" }
@@ -106,7 +110,7 @@ if [ "$(cat "$HEADERS_OK" 2>/dev/null || true)" != "$SRC_VERSION" ]; then
              }' "$f" >> "$APT_DIR/sources.list.d/sorl-src.sources"
     done
     if ! grep -q . "$APT_DIR/sources.list" && ! grep -qs . "$APT_DIR/sources.list.d/sorl-src.sources"; then
-        die "no Debian 'deb' entry found in /etc/apt/sources.list{,.d/} to derive a deb-src entry from"
+        die "no Debian 'deb' entry in $APT_ETC/sources.list{,.d/} to derive deb-src from (set SORL_TORCS_DEBSRC)"
     fi
     APT_OPTS=(-o "Dir::Etc::SourceList=$APT_DIR/sources.list"
               -o "Dir::Etc::SourceParts=$APT_DIR/sources.list.d"
@@ -138,7 +142,8 @@ fi
 STAMP="$H/sorlbridge.stamp"
 SO_DST="$H/libs/drivers/sorlbridge/sorlbridge.so"
 hash=$( { echo "torcs=$SRC_VERSION"; sha256sum "$0";
-          cd "$ROBOT_DIR" && find Makefile src sorlbridge.xml -type f | LC_ALL=C sort | xargs sha256sum; } \
+          cd "$ROBOT_DIR" && find Makefile src sorlbridge.xml -type f -print0 | LC_ALL=C sort -z \
+              | xargs -0 sha256sum; } \
         | sha256sum | cut -d' ' -f1 )
 if [ "$(cat "$STAMP" 2>/dev/null || true)" != "$hash" ] || [ ! -f "$SO_DST" ]; then
     say "building sorlbridge"

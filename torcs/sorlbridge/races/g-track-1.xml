@@ -17,17 +17,17 @@
   </section>
   <section name="Races">
     <section name="1">
-      <attstr name="name" val="Practice"/>
+      <attstr name="name" val="Race"/>
     </section>
   </section>
-  <section name="Practice">
-    <attstr name="type" val="practice"/>
+  <section name="Race">
+    <attstr name="type" val="race"/>
     <attnum name="laps" val="10000"/>
     <attnum name="distance" val="0"/>
     <attnum name="fuel consumption factor" val="0"/>
     <attnum name="damage factor" val="0"/>
     <attstr name="starting order" val="drivers list"/>
-    <attstr name="restart" val="yes"/>
+    <attstr name="restart" val="no"/>
     <section name="Starting Grid">
       <attnum name="rows" val="1"/>
       <attnum name="distance to start" val="25"/>

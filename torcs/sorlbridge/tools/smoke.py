@@ -11,6 +11,8 @@ the SCR handshake, drives with a proportional controller, and reports steps/s. S
   busy                         a second instance on a port in use must fail clearly
   fuzz      [--packets N]      random datagrams while driving: the robot must survive
   vanish                       the client stops answering: the process must exit on its own
+  nohandshake                  no client at all: the process must exit on its own
+  plain                        a plain SCR client (no step, no autogear) drives
   all                          everything above
 
 Exit status 0 when every check passed.
@@ -45,7 +47,7 @@ def launch(port: int, timeout_ms: int = 10000, max_timeouts: int | None = None,
     if max_timeouts is not None:
         env["SORL_BRIDGE_MAX_TIMEOUTS"] = str(max_timeouts)
     cmd = [TORCS_BIN, "-l", f"{HOME}/local", "-L", f"{HOME}/libs", "-D", f"{HOME}/data",
-           "-r", RACE]
+           "-r", os.path.abspath(RACE)]
     return subprocess.Popen(cmd, cwd=DATA, env=env, stdout=subprocess.DEVNULL, stderr=stderr,
                             text=True)
 
@@ -249,14 +251,48 @@ def cmd_vanish(args) -> None:
     assert p.returncode == 0
 
 
+def cmd_nohandshake(args) -> None:
+    t0 = time.perf_counter()
+    p = launch(args.port, timeout_ms=args.timeout_ms)
+    p.wait(60)
+    dt = time.perf_counter() - t0
+    err = p.stderr.read()
+    print(f"nohandshake: timeout {args.timeout_ms} ms: exit {p.returncode} after {dt:.2f} s: "
+          f"{[l for l in err.splitlines() if 'sorlbridge' in l]}")
+    assert p.returncode == 0 and "no client identified" in err
+
+
+def cmd_plain(args) -> None:
+    # A plain SCR client: no (step), no (autogear), explicit gears, trailing NUL.
+    p = launch(args.port)
+    c = Client(args.port)
+    c.handshake()
+    for i in range(300):
+        o = parse(c.recv())
+        s, a, b = controller(o, 40.0)
+        c.sock.send(f"(accel {a})(brake {b})(gear 1)(steer {s})(clutch 0)(focus 0)(meta 0)\0"
+                    .encode())
+    gear, v = int(o["gear"][0]), o["speedX"][0]
+    c.sock.send(b"(meta 1)")
+    while not c.recv(5.0).startswith(b"***"):
+        pass
+    p.wait(10)
+    print(f"plain: 300 steps without step/autogear: gear {gear}, {v:.1f} km/h, exit {p.returncode}")
+    assert p.returncode == 0 and gear == 1 and v > 20
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("what", choices=["drive", "speed", "twin", "busy", "fuzz", "vanish", "all"])
-    ap.add_argument("--port", type=int, default=3101)
+    ap.add_argument("what", choices=["drive", "speed", "twin", "busy", "fuzz", "vanish",
+                                     "nohandshake", "plain", "all"])
+    ap.add_argument("--port", type=int, default=3917)
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--timeout-ms", type=int, default=500)
+    ap.add_argument("--race", default=RACE, help="race XML (default: %(default)s)")
     args = ap.parse_args()
-    todo = ["drive", "speed", "twin", "busy", "fuzz", "vanish"] if args.what == "all" else [args.what]
+    globals()["RACE"] = args.race
+    every = ["drive", "speed", "twin", "busy", "fuzz", "vanish", "nohandshake", "plain"]
+    todo = every if args.what == "all" else [args.what]
     for name in todo:
         globals()[f"cmd_{name}"](args)
     return 0
