@@ -35,3 +35,14 @@ clean:
 	rm -rf $(BUILD)/obj $(BUILD)/sorlbridge.so
 
 .PHONY: all clean
+
+# Parser fuzz test under ASan/UBSan (no TORCS needed).
+fuzz: $(BUILD)/fuzz_scr
+	$(BUILD)/fuzz_scr $(FUZZ_ITERS)
+
+$(BUILD)/fuzz_scr: tools/fuzz_scr.cpp src/scr.cpp src/scr.h
+	@mkdir -p $(BUILD)
+	$(CXX) -std=c++17 -O1 -g -fsanitize=address,undefined -fno-sanitize-recover=all \
+	    -o $@ tools/fuzz_scr.cpp src/scr.cpp
+
+.PHONY: fuzz
