@@ -110,6 +110,15 @@ def make_agent(
     return agent_from_config(cfg, env, label, avoid)
 
 
+def check_fresh_run_dir(run_dir: str | Path) -> None:
+    """Refuse to start a new run over an existing one (it would overwrite its logs)."""
+    rd = Path(run_dir)
+    if (rd / "config.toml").exists():
+        raise ResumeError(
+            f"{rd} already holds a run; resume it (--resume {rd}) or choose a new --run-dir"
+        )
+
+
 def default_run_dir(cfg: TrainConfig) -> str:
     env = cfg.env.replace("/", "-")
     return str(Path("runs") / f"{cfg.algo}-{env}-s{cfg.seed}-{time.strftime('%Y%m%d-%H%M%S')}")
@@ -144,7 +153,7 @@ def train(
     )
     validate(cfg)
     rd = Path(cfg.run_dir)
-    if not resume and (rd / trainer.CKPT).exists():
+    if not resume and ((rd / trainer.CKPT).exists() or (rd / "config.toml").exists()):
         raise ResumeError(
             f"{rd} already holds a run; resume it (--resume {rd}) or choose a new --run-dir"
         )

@@ -111,6 +111,7 @@ def _train(argv: list[str]) -> int:
         cfg = validate(merge(merge(TrainConfig(), file) if file else TrainConfig(), over))
         if not cfg.run_dir:
             cfg = dataclasses.replace(cfg, run_dir=api.default_run_dir(cfg))
+        api.check_fresh_run_dir(cfg.run_dir)
     env = api.make_env(cfg.env, **cfg.env_kwargs)
     try:
         agent = api.agent_from_config(cfg, env)
@@ -209,6 +210,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return cmd(argv[1:])
+    except SystemExit as e:  # argparse: --help (0) or a usage error (2)
+        return e.code if isinstance(e.code, int) else 2
     except SorlError as e:
         print(f"sorl {argv[0]}: error: {e}", file=sys.stderr)
         return 2

@@ -112,6 +112,9 @@ def run(
     prog = Progress()
     episodes_log = JsonLines(rd / "episodes.jsonl")
     evals_log = JsonLines(rd / "evals.jsonl")
+    if resume and not ckpt.exists():
+        # killed before its first checkpoint: nothing to continue from, start it again
+        resume = False
     if resume:
         payload = checkpoint.load(ckpt)
         agent.load_state_dict(payload["agent"])
