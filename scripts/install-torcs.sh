@@ -39,11 +39,6 @@ did_work=0
 command -v apt-get >/dev/null || die "apt-get not found (Debian/Ubuntu only)"
 command -v dpkg-query >/dev/null || die "dpkg-query not found"
 
-SUDO=()
-if [ "$(id -u)" -ne 0 ]; then
-    command -v sudo >/dev/null || die "not root and sudo not found: cannot apt-get install"
-    SUDO=(sudo)
-fi
 
 installed() {  # installed PKG -> 0 when dpkg has it installed
     [ "$(dpkg-query -W -f='${Status}' "$1" 2>/dev/null || true)" = "install ok installed" ]
@@ -53,6 +48,11 @@ installed() {  # installed PKG -> 0 when dpkg has it installed
 missing=()
 for p in "${PACKAGES[@]}" "${BUILD_TOOLS[@]}"; do installed "$p" || missing+=("$p"); done
 if [ ${#missing[@]} -gt 0 ]; then
+    SUDO=()
+    if [ "$(id -u)" -ne 0 ]; then
+        command -v sudo >/dev/null || die "not root and sudo not found: cannot apt-get install ${missing[*]}"
+        SUDO=(sudo)
+    fi
     say "installing ${missing[*]}"
     "${SUDO[@]}" apt-get update -q || die "apt-get update failed"
     DEBIAN_FRONTEND=noninteractive "${SUDO[@]}" apt-get install -y -q "${missing[@]}" \
