@@ -224,9 +224,11 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
                 nudged = True
                 self._client.send_action(*self._last_action, step=None, **self._action_kw())
 
+    _ROBOT_GEAR_KW: Any = {"gear": 0, "autogear": True}  # noqa: RUF012 -- never mutated
+
     def _action_kw(self) -> dict[str, Any]:
         if self._robot_gear:
-            return {"gear": 0, "autogear": True}
+            return self._ROBOT_GEAR_KW
         return {"gear": python_gear(float(self._sensors.get("speedX", 0.0)))}
 
     def _kill(self) -> None:

@@ -15,6 +15,7 @@ import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from operator import itemgetter
+from typing import Any
 
 __all__ = [
     "DEFAULT_ANGLES",
@@ -156,6 +157,11 @@ def _sensors_from_groups(groups: dict[str, list[float]]) -> dict[str, float | li
     return out
 
 
+#: Vector fields that rarely change (no opponents, unsupported focus): converted only when
+#: their text changes.
+_STATIC_FIELDS = frozenset({"opponents", "focus"})
+
+
 class SensorParser:
     """:func:`parse_sensors` with a fast path for servers that repeat one message layout.
 
@@ -168,10 +174,12 @@ class SensorParser:
 
     def __init__(self) -> None:
         self._ntokens = -1
-        self._name_idx: list[int] = []
-        self._names: list[bytes] = []
-        self._num_idx: tuple[int, ...] = ()
+        self._names_at: Callable[[list[bytes]], tuple[bytes, ...]] = tuple
+        self._names: tuple[bytes, ...] = ()
+        self._nums_at: Callable[[list[bytes]], tuple[bytes, ...]] = tuple
         self._fields: list[tuple[str, int, int]] = []  # (name, start, stop); stop<0: scalar
+        # name -> (tokens getter, last tokens, last floats)
+        self._static: dict[str, tuple[Callable[[list[bytes]], tuple[bytes, ...]], Any, Any]] = {}
 
     def parse(self, data: bytes) -> dict[str, float | list[float]]:
         """Parse one observation datagram (see :func:`parse_sensors`)."""
@@ -180,44 +188,76 @@ class SensorParser:
         body = data.rstrip(b"\x00 \t\r\n")
         if body[:1] == b"(" and body[-1:] == b")" and b"\x00" not in body:
             tokens = body[1:-1].replace(b")(", b" ").split()
-            if len(tokens) == self._ntokens and [tokens[i] for i in self._name_idx] == self._names:
-                try:
-                    nums = list(map(float, itemgetter(*self._num_idx)(tokens)))
-                except ValueError:
-                    nums = None
-                # A sum is finite iff every term is (values this large are garbage anyway);
-                # any stray parenthesis would have failed float().
-                if nums is not None and math.isfinite(sum(nums)):
-                    return {n: (nums[a] if b < 0 else nums[a:b]) for n, a, b in self._fields}
+            if len(tokens) == self._ntokens and self._names_at(tokens) == self._names:
+                out = self._fast(tokens)
+                if out is not None:
+                    return out
         out = parse_sensors(data)
         self._learn(body, out)
+        return out
+
+    def _fast(self, tokens: list[bytes]) -> dict[str, float | list[float]] | None:
+        try:
+            nums = list(map(float, self._nums_at(tokens)))
+        except ValueError:
+            return None
+        # A sum is finite iff every term is (values this large are garbage anyway); a stray
+        # parenthesis or any other junk inside a token fails float().
+        if not math.isfinite(sum(nums)):
+            return None
+        out: dict[str, float | list[float]] = {
+            n: (nums[a] if b < 0 else nums[a:b]) for n, a, b in self._fields
+        }
+        for name, (get, last_tokens, last_vals) in self._static.items():
+            toks = get(tokens)
+            if toks != last_tokens:
+                try:
+                    last_vals = list(map(float, toks))
+                except ValueError:
+                    return None
+                if not math.isfinite(sum(last_vals)):
+                    return None
+                self._static[name] = (get, toks, last_vals)
+            out[name] = list(last_vals)
         return out
 
     def _learn(self, body: bytes, out: dict[str, float | list[float]]) -> None:
         tokens = body[1:-1].replace(b")(", b" ").split()
         name_idx: list[int] = []
+        num_idx: list[int] = []
         fields: list[tuple[str, int, int]] = []
-        i = k = 0
+        static: dict[str, tuple[Callable[[list[bytes]], tuple[bytes, ...]], Any, Any]] = {}
+        i = 0
         for name, v in out.items():
             n = 1 if isinstance(v, float) else len(v)
             name_idx.append(i)
-            fields.append((name, k, -1 if isinstance(v, float) else k + n))
+            idx = list(range(i + 1, i + 1 + n))
+            if name in _STATIC_FIELDS and n >= 2:
+                static[name] = (itemgetter(*idx), None, None)
+            else:
+                k = len(num_idx)
+                fields.append((name, k, -1 if isinstance(v, float) else k + n))
+                num_idx.extend(idx)
             i += 1 + n
-            k += n
-        if i != len(tokens) or [tokens[j] for j in name_idx] != [n.encode() for n in out]:
+        names = tuple(n.encode() for n in out)
+        if i != len(tokens) or tuple(tokens[j] for j in name_idx) != names or len(num_idx) < 2:
             self._ntokens = -1  # unusual spacing: no fast path for this layout
             return
         self._ntokens = len(tokens)
-        self._name_idx = name_idx
-        self._names = [tokens[j] for j in name_idx]
-        self._num_idx = tuple(j for j in range(len(tokens)) if j not in set(name_idx))
+        self._names_at = itemgetter(*name_idx)
+        self._names = names
+        self._nums_at = itemgetter(*num_idx)
         self._fields = fields
+        self._static = static
 
 
 def _num(v: float | int) -> str:
     if isinstance(v, int) or float(v).is_integer():
         return str(int(v))
     return f"{float(v):.6g}"
+
+
+_ACTION_FMT = b"(accel %.6g)(brake %.6g)(gear %d)(steer %.6g)(clutch %.6g)(focus %.6g)(meta %d)"
 
 
 def format_action(
@@ -244,15 +284,12 @@ def format_action(
     clutch = min(1.0, max(0.0, float(clutch)))
     if not -1 <= gear <= 6:
         raise ValueError(f"gear {gear} outside -1..6")
-    msg = (
-        f"(accel {accel:.6g})(brake {brake:.6g})(gear {int(gear)})(steer {steer:.6g})"
-        f"(clutch {clutch:.6g})(focus {_num(focus)})(meta {int(meta)})"
-    )
+    msg = _ACTION_FMT % (accel, brake, int(gear), steer, clutch, float(focus), int(meta))
     if autogear:
-        msg += "(autogear 1)"
+        msg += b"(autogear 1)"
     if step is not None:
-        msg += f"(step {int(step)})"
-    return msg.encode("ascii")
+        msg += b"(step %d)" % int(step)
+    return msg
 
 
 def parse_action(data: bytes | str) -> dict[str, float]:

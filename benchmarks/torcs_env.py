@@ -1,0 +1,125 @@
+"""Benchmark the real-TORCS env: steps/s (one instance, and two in a vector env) with the fixed
+proportional controller, and the cost of a reset (a TORCS relaunch).
+
+    .venv/bin/python benchmarks/torcs_env.py [--steps N] [--resets N] [--out PATH]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from sorl.envs.torcs.controllers import pcontroller
+from sorl.envs.torcs.env import TorcsLaneKeepingEnv
+
+
+def single(steps: int) -> dict[str, float]:
+    """Steps/s of one env driven by the pcontroller (episodes relaunch as they end)."""
+    env = TorcsLaneKeepingEnv(max_episode_steps=3000)
+    try:
+        obs, _ = env.reset()
+        done_steps, resets, t_reset = 0, 0, 0.0
+        t0 = time.perf_counter()
+        while done_steps < steps:
+            obs, _, term, trunc, _ = env.step(pcontroller(obs))
+            done_steps += 1
+            if term or trunc:
+                t1 = time.perf_counter()
+                obs, _ = env.reset()
+                t_reset += time.perf_counter() - t1
+                resets += 1
+        wall = time.perf_counter() - t0
+    finally:
+        env.close()
+    return {
+        "steps": done_steps,
+        "wall_s": wall,
+        "steps_per_s": done_steps / (wall - t_reset),
+        "steps_per_s_incl_resets": done_steps / wall,
+        "episodes_reset": resets,
+    }
+
+
+def vector(steps: int, n: int = 2) -> dict[str, float]:
+    """Total env steps/s of ``n`` envs in an AsyncVectorEnv."""
+    from sorl.envs.torcs.vector import make_vec
+
+    venv = make_vec(n, max_episode_steps=3000)
+    try:
+        obs, _ = venv.reset(seed=0)
+        t0 = time.perf_counter()
+        k = 0
+        while k * n < steps:
+            obs, *_ = venv.step(np.stack([pcontroller(o) for o in obs]))
+            k += 1
+        wall = time.perf_counter() - t0
+    finally:
+        venv.close()
+    return {"envs": n, "steps": k * n, "wall_s": wall, "steps_per_s": k * n / wall}
+
+
+def resets(count: int) -> dict[str, float]:
+    """Wall time of ``reset()`` after a short episode (kill + launch + handshake + first obs)."""
+    env = TorcsLaneKeepingEnv()
+    ms = []
+    try:
+        for _ in range(count):
+            t0 = time.perf_counter()
+            obs, _ = env.reset()
+            ms.append((time.perf_counter() - t0) * 1000)
+            for _ in range(10):
+                obs, *_ = env.step(pcontroller(obs))
+    finally:
+        env.close()
+    ms.sort()
+    return {
+        "count": count,
+        "median_ms": statistics.median(ms),
+        "mean_ms": statistics.fmean(ms),
+        "p90_ms": ms[int(0.9 * (len(ms) - 1))],
+        "max_ms": ms[-1],
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=30000)
+    ap.add_argument("--resets", type=int, default=40)
+    ap.add_argument("--out", type=Path, default=Path("benchmarks/out/torcs_env.json"))
+    args = ap.parse_args(argv)
+    load0 = os.getloadavg()[0]
+    result = {
+        "single": single(args.steps),
+        "vector2": vector(args.steps),
+        "reset": resets(args.resets),
+        "machine": {
+            "cpus": os.cpu_count(),
+            "python": sys.version.split()[0],
+            "platform": platform.platform(),
+            "loadavg_1min_before": load0,
+            "loadavg_1min_after": os.getloadavg()[0],
+        },
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    s, v, r = result["single"], result["vector2"], result["reset"]
+    print(f"one env:      {s['steps_per_s']:8.0f} steps/s "
+          f"({s['steps_per_s_incl_resets']:.0f} incl. {s['episodes_reset']} resets)")
+    print(f"two envs:     {v['steps_per_s']:8.0f} steps/s total (AsyncVectorEnv)")
+    print(f"reset:        {r['median_ms']:8.1f} ms median, p90 {r['p90_ms']:.1f} ms, "
+          f"max {r['max_ms']:.1f} ms")
+    print(f"load average: {load0:.2f} before, {result['machine']['loadavg_1min_after']:.2f} after")
+    print(f"written to {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
