@@ -104,6 +104,11 @@ def make_agent(
 
     ``label`` (f(i, n)) and ``avoid`` (f(a) on normalised actions) may be user callables.
     """
+    # a name selects a built-in (a config setting); a callable replaces it
+    if isinstance(label, str):
+        kwargs["label"], label = label, None
+    if isinstance(avoid, str):
+        kwargs["avoid"], avoid = avoid, None
     cfg = config if config is not None else make_config(algo, **kwargs)
     if env.spec is not None and cfg.env != env.spec.id and config is None:
         cfg = dataclasses.replace(cfg, env=env.spec.id)

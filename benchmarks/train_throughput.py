@@ -1,0 +1,142 @@
+"""Training throughput: sorl DDPG and SO-DDPG against Stable-Baselines3 DDPG, same settings.
+
+A training step is act + environment step + one gradient update (300/600 units, batch 32) on
+InvertedPendulum-v5. The script also measures this machine's float32 matrix-multiply rate and
+reports the fraction of the compute limit reached: FLOPs per update (XLA's own count) times
+updates per second, divided by that rate.
+
+    python benchmarks/train_throughput.py [--steps 3000] [--sb3-python PATH] [--out FILE]
+
+SB3 (PyTorch) is an optional extra: ``pip install -e .[bench]``, or point ``--sb3-python`` at an
+interpreter that has it. Figures are ratios against baselines measured in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+SB3_SNIPPET = r"""
+import json, sys, time
+import gymnasium as gym, numpy as np, torch
+from stable_baselines3 import DDPG
+from stable_baselines3.common.noise import OrnsteinUhlenbeckActionNoise
+torch.set_num_threads(int(sys.argv[3]))
+steps, warm = int(sys.argv[1]), int(sys.argv[2])
+env = gym.make("InvertedPendulum-v5")
+noise = OrnsteinUhlenbeckActionNoise(np.zeros(1), 0.2 * np.ones(1), theta=0.15)
+m = DDPG("MlpPolicy", env, learning_rate=1e-4, buffer_size=100_000, learning_starts=warm,
+         batch_size=32, tau=1e-3, gamma=0.99, train_freq=1, gradient_steps=1, action_noise=noise,
+         policy_kwargs={"net_arch": [300, 600]}, seed=0, device="cpu", verbose=0)
+m.learn(warm + 200)
+t = time.perf_counter()
+m.learn(steps, reset_num_timesteps=False)
+dt = time.perf_counter() - t
+print(json.dumps({"steps_per_s": steps / dt, "torch": torch.__version__}))
+"""
+
+
+def matmul_rate(n: int = 1024, reps: int = 30) -> float:
+    """Sustained float32 matrix-multiply rate of this machine through XLA, FLOP/s."""
+    import jax
+    import jax.numpy as jnp
+
+    a = jnp.ones((n, n), jnp.float32)
+    f = jax.jit(lambda x: x @ x)
+    f(a).block_until_ready()
+    best = float("inf")
+    for _ in range(3):
+        t = time.perf_counter()
+        for _ in range(reps):
+            y = f(a)
+        y.block_until_ready()
+        best = min(best, (time.perf_counter() - t) / reps)
+    return 2 * n**3 / best
+
+
+def sorl_rate(algo: str, steps: int, warm: int) -> dict[str, float]:
+    import gymnasium as gym
+    import jax
+
+    import sorl
+
+    env = gym.make("InvertedPendulum-v5")
+    agent = sorl.make_agent(algo, env, seed=0, warmup_steps=warm, gate="threshold")
+
+    def run(n: int) -> float:
+        obs, _ = env.reset(seed=0)
+        agent.begin_episode()
+        t = time.perf_counter()
+        for _ in range(n):
+            a, _ = agent.explore(obs)
+            nxt, r, te, tr, _ = env.step(agent.to_env(a))
+            agent.observe(obs, a, float(r), nxt, te, tr)
+            agent.train_step()
+            obs = nxt
+            if te or tr:
+                agent.end_episode(te, tr, {})
+                agent.begin_episode()
+                obs, _ = env.reset()
+        jax.block_until_ready(agent.state)
+        return time.perf_counter() - t
+
+    run(warm + 200)  # warm-up and compilation
+    dt = run(steps)
+    batch = agent._sample()
+    flops = agent._update.lower(agent.state, batch, agent.key).compile().cost_analysis()
+    if isinstance(flops, list):
+        flops = flops[0]
+    return {"steps_per_s": steps / dt, "flops_per_update": float(flops.get("flops", 0.0))}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--steps", type=int, default=3000)
+    p.add_argument("--warmup", type=int, default=500)
+    p.add_argument("--sb3-python", default=None,
+                   help="python with stable-baselines3 (default: this one, if it has it)")
+    p.add_argument("--out", default="benchmarks/out/train_throughput.json")
+    ns = p.parse_args()
+    threads = os.cpu_count() or 1
+    rate = matmul_rate()
+    print(f"float32 matmul rate: {rate / 1e9:.1f} GFLOP/s")
+    res: dict[str, object] = {"machine": platform.processor() or platform.machine(),
+                              "cores": threads, "matmul_flops": rate, "steps": ns.steps}
+    for algo in ("ddpg", "so-ddpg"):
+        r = sorl_rate(algo, ns.steps, ns.warmup)
+        limit = rate / r["flops_per_update"] if r["flops_per_update"] else float("nan")
+        r["compute_limit_updates_per_s"] = limit
+        r["fraction_of_limit"] = r["steps_per_s"] / limit
+        res[f"sorl_{algo}"] = r
+        print(f"sorl {algo:8s} {r['steps_per_s']:8.1f} steps/s  "
+              f"({r['flops_per_update'] / 1e6:.1f} MFLOP/update, limit {limit:.0f}/s, "
+              f"{100 * r['fraction_of_limit']:.0f}% of it)")
+    py = ns.sb3_python or sys.executable
+    proc = subprocess.run([py, "-c", SB3_SNIPPET, str(ns.steps), str(ns.warmup), str(threads)],
+                          capture_output=True, text=True)
+    if proc.returncode == 0:
+        sb3 = json.loads(proc.stdout.strip().splitlines()[-1])
+        res["sb3_ddpg"] = sb3
+        res["ratio_sorl_ddpg_vs_sb3"] = res["sorl_ddpg"]["steps_per_s"] / sb3["steps_per_s"]
+        print(f"SB3 ddpg      {sb3['steps_per_s']:8.1f} steps/s (torch {sb3['torch']})")
+        print(f"sorl DDPG / SB3 DDPG: {res['ratio_sorl_ddpg_vs_sb3']:.2f}x")
+    else:
+        res["sb3_ddpg"] = None
+        last = (proc.stderr.strip().splitlines() or ["?"])[-1]
+        print(f"SB3 baseline skipped ({last}); install with pip install -e .[bench]")
+    res["so_cost_per_step"] = res["sorl_ddpg"]["steps_per_s"] / res["sorl_so-ddpg"]["steps_per_s"]
+    print(f"SO-DDPG cost per step / DDPG: {res['so_cost_per_step']:.2f}x")
+    out = Path(ns.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(res, indent=2) + "\n")
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
