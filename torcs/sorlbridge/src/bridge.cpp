@@ -160,6 +160,15 @@ bool exchange(size_t len, Action* got) {
         }
         if (a.has_step && a.step != g->step) {
             ++g->late;  // the answer to an earlier observation: discard, keep waiting
+            if (a.has_meta && a.meta == 1) {
+                // ...except a request to end the race, which holds whatever step it names
+                // (a client may send it before reading the observation already queued).
+                Action end;
+                end.has_meta = true;
+                end.meta = 1;
+                *got = end;
+                return true;
+            }
             continue;
         }
         *got = a;
