@@ -24,8 +24,9 @@ pytestmark = pytest.mark.torcs
 LAP = 2057.0  # g-track-1
 
 
-def torcs_pids() -> set[int]:
-    """Every live (non-zombie) torcs-bin on the machine whose parent is this process."""
+def torcs_pids(parents: set[int] | None = None) -> set[int]:
+    """Live (non-zombie) torcs-bin processes whose parent is in ``parents`` (default: us)."""
+    parents = parents or {os.getpid()}
     out = set()
     for d in Path("/proc").iterdir():
         if not d.name.isdigit():
@@ -36,9 +37,17 @@ def torcs_pids() -> set[int]:
             continue
         name = stat[stat.index("(") + 1 : stat.rindex(")")]
         fields = stat[stat.rindex(")") + 2 :].split()
-        if name == "torcs-bin" and fields[0] != "Z" and int(fields[1]) == os.getpid():
+        if name == "torcs-bin" and fields[0] != "Z" and int(fields[1]) in parents:
             out.add(int(d.name))
     return out
+
+
+def alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat[stat.rindex(")") + 2] != "Z"
 
 
 def rss_kb(pid: int) -> int:
@@ -243,29 +252,50 @@ def test_vector_env_steps() -> None:
     try:
         obs, _ = venv.reset(seed=0)
         assert obs.shape == (2, 29)
+        workers = {p.pid for p in venv.processes}
+        sims = torcs_pids(workers)
+        assert len(sims) == 2
         ends = 0
         for _ in range(80):
             actions = np.stack([pcontroller(o) for o in obs])
-            obs, r, term, trunc, _infos = venv.step(actions)
+            obs, r, term, trunc, _ = venv.step(actions)
             ends += int(np.sum(term | trunc))
         assert r.shape == (2,) and ends == 2  # both hit the limit once, then autoreset
+        sims |= torcs_pids(workers)
     finally:
         venv.close()
-    time.sleep(0.2)
-    assert not any("torcs-bin" in p for p in _all_torcs())
+    deadline = time.monotonic() + 2.0
+    while any(alive(p) for p in sims) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(alive(p) for p in sims)
 
 
-def _all_torcs() -> list[str]:
-    out = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                stat = (d / "stat").read_text()
-            except OSError:
-                continue
-            if "(torcs-bin)" in stat and stat.split(") ")[1][0] != "Z":
-                ppid = int(stat.split(") ")[1].split()[1])
-                # Only ours: children of workers we started (their parent is gone or ours).
-                if ppid == os.getpid() or ppid == 1:
-                    out.append(f"torcs-bin {d.name}")
-    return out
+def test_pauses_longer_than_the_robot_timeout() -> None:
+    # The robot steps on by itself after each timeout; the client catches up with the newest
+    # observation, and later actions land on the right step again.
+    env = TorcsLaneKeepingEnv(reply_timeout_ms=100, max_robot_timeouts=0)
+    try:
+        _, info = env.reset()
+        for _ in range(20):
+            *_, info = env.step(pcontroller(info["sensors"]))
+        before = info["sensors"]["step"]
+        time.sleep(0.45)
+        *_, trunc, info = env.step(pcontroller(info["sensors"]))
+        assert not trunc and info["sensors"]["step"] >= before + 4
+        for _ in range(50):
+            prev = info["sensors"]["step"]
+            *_, trunc, info = env.step(pcontroller(info["sensors"]))
+            assert not trunc and info["sensors"]["step"] == prev + 1
+    finally:
+        env.close()
+    # With a limit on unanswered observations the robot ends the race: a truncation.
+    env = TorcsLaneKeepingEnv(reply_timeout_ms=100, max_robot_timeouts=2)
+    try:
+        _, info = env.reset()
+        time.sleep(0.5)
+        _, _, term, trunc, info = env.step(pcontroller(info["sensors"]))
+        assert trunc and not term and info["sim_failure"] == "client_timeout"
+        drive(env, 10)
+    finally:
+        env.close()
+    assert not torcs_pids()

@@ -75,7 +75,8 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
     ``"race_ended"`` TORCS ended the race (``***shutdown***``).
 
     **Truncation**: at ``max_episode_steps`` (``info["termination"] = "time_limit"``), or when the
-    simulator fails (``info["sim_failure"]``: ``"process_died"`` / ``"no_reply"``); the next
+    simulator fails (``info["sim_failure"]``: ``"process_died"``, ``"no_reply"``, or
+    ``"client_timeout"`` when the robot ended the race because ``step`` paused too long); the next
     ``reset`` relaunches it. ``max_episode_steps`` defaults to 3000 steps (~66 s simulated),
     about one lap at ~110 km/h: a car at moderate speed must then pass the sharp left ~980 m
     from the start, where learners leave the track, before it counts as having survived (a
@@ -93,7 +94,10 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
         backwards_steps: how long the car may move facing backwards.
         fuel, damage: keep TORCS's fuel consumption and damage on.
         port: the robot's UDP port (None: a free one per instance).
-        reply_timeout_ms: how long the robot waits for each action before applying the last one.
+        reply_timeout_ms: how long the robot waits for each action before applying the last one
+            (so the longest pause between two ``step`` calls that changes nothing).
+        max_robot_timeouts: after that many unanswered observations in a row the robot ends the
+            race (0: never); such an end is reported as ``sim_failure="client_timeout"``.
         sim_timeout_s: silence after which the simulator counts as hung.
         server: ``"host:port"`` of an already running SCR server (e.g. the SCR-patched TORCS of
             gym_torcs, ``"127.0.0.1:3001"``) instead of launching TORCS; ``reset`` then asks it
@@ -118,6 +122,7 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
         damage: bool = False,
         port: int | None = None,
         reply_timeout_ms: int = 10000,
+        max_robot_timeouts: int = 3,
         sim_timeout_s: float = 1.0,
         server: str | None = None,
         angles: tuple[float, ...] = DEFAULT_ANGLES,
@@ -139,6 +144,8 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
         self.backwards_steps = int(backwards_steps)
         self.sim_timeout_s = float(sim_timeout_s)
         self.angles = tuple(angles)
+        self.reply_timeout_s = reply_timeout_ms / 1000.0
+        self._last_step_t = 0.0
 
         inf = np.inf
         low = np.array([-1.0] + [-1 / 200] * 19 + [-inf] * 8 + [0.0], dtype=np.float32)
@@ -163,8 +170,8 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
             from sorl.envs.torcs.launcher import TorcsLauncher
 
             self._launcher = TorcsLauncher(
-                track, port=port, reply_timeout_ms=reply_timeout_ms, fuel=fuel, damage=damage,
-                angles=self.angles,
+                track, port=port, reply_timeout_ms=reply_timeout_ms,
+                max_timeouts=max_robot_timeouts, fuel=fuel, damage=damage, angles=self.angles,
             )  # fmt: skip
             self._robot_gear = bool(autogear)
         self.track = track
@@ -263,6 +270,7 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
         self._steps = self._slow = self._back = 0
         self._damage = float(s.get("damage", 0.0))
         self._last_action = (0.0, 0.0, 0.0)
+        self._last_step_t = time.monotonic()
         self._done = False
         self.episodes += 1
         return self._obs, {"sensors": s, "reset_ms": self.last_reset_ms, "port": self.port}
@@ -290,12 +298,22 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
         if not (math.isfinite(steer) and math.isfinite(accel) and math.isfinite(brake)):
             raise ValueError(f"non-finite action {action!r}")
         self._last_action = (steer, accel, brake)
+        now = time.monotonic()
+        # The robot applied the last action by itself if we paused longer than its timeout.
+        paused = now - self._last_step_t > self.reply_timeout_s
+        self._last_step_t = now
         self._client.send_action(steer, accel, brake, **self._action_kw())
         info: dict[str, Any] = {}
         try:
             s = self._recv()
         except ScrClosed:
             self._done = True
+            if paused and self._server is None:
+                # The robot gave up on us: not the agent's doing, so a truncation.
+                self.sim_failures += 1
+                self._kill()
+                info.update(termination=None, sim_failure="client_timeout", sensors=self._sensors)
+                return self._obs, 0.0, False, True, self._info(info)
             info.update(termination="race_ended", sensors=self._sensors)
             return self._obs, 0.0, True, False, self._info(info)
         except _SimFailure as exc:

@@ -159,6 +159,7 @@ def race_xml(
   </section>
   <section name="Race">
     <attnum name="laps" val="{int(laps)}"/>
+    <attnum name="distance" val="0"/>
     <attstr name="type" val="race"/>
     <attstr name="starting order" val="drivers list"/>
     <attstr name="restart" val="no"/>
@@ -348,6 +349,8 @@ class TorcsLauncher:
         track: ``category/name`` or a bare track name.
         port: fixed robot port, or None for automatic.
         reply_timeout_ms: the robot's wait for each action (``SORL_BRIDGE_TIMEOUT_MS``).
+        max_timeouts: unanswered observations in a row after which the robot ends the race
+            (``SORL_BRIDGE_MAX_TIMEOUTS``; 0 = never).
         fuel, damage: keep TORCS's fuel consumption / damage on.
         handshake_timeout: seconds to wait for ``***identified***`` per attempt.
         attempts: launches to try before giving up.
@@ -359,6 +362,7 @@ class TorcsLauncher:
         *,
         port: int | None = None,
         reply_timeout_ms: int = 10000,
+        max_timeouts: int = 3,
         fuel: bool = False,
         damage: bool = False,
         handshake_timeout: float = 5.0,
@@ -370,6 +374,7 @@ class TorcsLauncher:
         self.track = track if isinstance(track, TrackInfo) else resolve_track(track)
         self.fixed_port = port
         self.reply_timeout_ms = reply_timeout_ms
+        self.max_timeouts = max_timeouts
         self.handshake_timeout = handshake_timeout
         self.attempts = attempts
         self.angles = angles
@@ -406,7 +411,7 @@ class TorcsLauncher:
         for attempt in range(self.attempts):
             proc = TorcsProcess(
                 self.install, self.race_file, self.local, self.port, self.reply_timeout_ms,
-                self._tmp / "torcs.log",
+                self._tmp / "torcs.log", {"SORL_BRIDGE_MAX_TIMEOUTS": str(int(self.max_timeouts))},
             )  # fmt: skip
             client = ScrClient(self.port, angles=self.angles)
             try:
@@ -415,9 +420,12 @@ class TorcsLauncher:
                 client.close()
                 proc.kill()
                 out = proc.output()
-                errors.append(f"attempt {attempt + 1} on port {self.port}: {exc}\n{out}")
+                reason = str(exc)
+                if proc.proc.returncode == 2:  # sorlbridge: port in use / cannot bind
+                    reason = f"port {self.port} in use"
+                errors.append(f"attempt {attempt + 1} on port {self.port}: {reason}\n{out}")
                 self.failed_launches += 1
-                log.warning("TORCS launch failed on port %d: %s", self.port, exc)
+                log.warning("TORCS launch failed on port %d: %s", self.port, reason)
                 if self.fixed_port is None:  # the port may be taken: move on
                     old = self.port
                     self.port = free_port(exclude={old})
