@@ -188,7 +188,20 @@ def _torcs(argv: list[str]) -> int:
     return torcs_main(argv)
 
 
-COMMANDS = {"train": _train, "evaluate": _evaluate, "torcs": _torcs}
+def _reproduce(argv: list[str]) -> int:
+    from sorl.experiments.cli import reproduce_main
+
+    return reproduce_main(argv)
+
+
+def _report(argv: list[str]) -> int:
+    from sorl.experiments.cli import report_main
+
+    return report_main(argv)
+
+
+COMMANDS = {"train": _train, "evaluate": _evaluate, "torcs": _torcs, "reproduce": _reproduce,
+            "report": _report}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -133,6 +133,8 @@ class TrainConfig:
     stop_return: float = math.inf
     tensorboard: bool = True
     progress: bool = True
+    # Write a per-step trace (position, danger, gate) of every K-th episode to traces/ (0: off).
+    trace_every: int = 0
     ddpg: DDPGConfig = field(default_factory=DDPGConfig)
     td3: TD3Config = field(default_factory=TD3Config)
     sac: SACConfig = field(default_factory=SACConfig)
@@ -266,6 +268,7 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         "eval_episodes": cfg.eval_episodes,
         "checkpoint_every": cfg.checkpoint_every,
         "stop_after_evals": cfg.stop_after_evals,
+        "trace_every": cfg.trace_every,
         "seed": cfg.seed,
     }
     for name, v in nonneg.items():

@@ -149,7 +149,7 @@ def run(
     last_eval: dict[str, Any] | None = None
     try:
         while _budget_left(cfg, prog) and not prog.done:
-            rec = _episode(agent, env, cfg, prog)
+            rec = _episode(agent, env, cfg, prog, rd)
             if rec.pop("interrupted", False):
                 raise KeyboardInterrupt
             losses = agent.losses()
@@ -218,17 +218,44 @@ def run(
     return summary
 
 
-def _episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress) -> dict[str, Any]:
+class _Trace:
+    """Per-step record of one episode: position (when the env reports one), danger, gate."""
+
+    FIELDS = ("reward", "danger", "fired", "x", "y", "dist")
+
+    def __init__(self) -> None:
+        self.rows: list[tuple[float, ...]] = []
+
+    def add(self, r: float, g: dict[str, Any], info: dict[str, Any]) -> None:
+        s = info.get("sensors") or {}
+        self.rows.append((r, g.get("danger", np.nan), float(g.get("fired", False)),
+                          s.get("x", np.nan), s.get("y", np.nan),
+                          s.get("distFromStart", np.nan)))
+
+    def save(self, path: Path) -> None:
+        import io
+
+        arr = np.asarray(self.rows, np.float64).reshape(-1, len(self.FIELDS))
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **{k: arr[:, i] for i, k in enumerate(self.FIELDS)})
+        checkpoint.write_bytes_atomic(path, buf.getvalue())
+
+
+def _episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress,
+             run_dir: Path | None = None) -> dict[str, Any]:
     obs, _ = env.reset(seed=episode_seed(cfg.seed, prog.episode))
     obs = _check_obs(obs, "after reset")
     agent.begin_episode()
     ret, n = 0.0, 0
     term = trunc = False
     info: dict[str, Any] = {}
+    trace = _Trace() if cfg.trace_every and prog.episode % cfg.trace_every == 0 else None
     try:
         while True:
-            a, _ = agent.explore(obs)
+            a, g = agent.explore(obs)
             next_obs, r, term, trunc, info = env.step(agent.to_env(a))
+            if trace is not None:
+                trace.add(float(r), g, info)
             next_obs = _check_obs(next_obs, f"at step {prog.step}")
             agent.observe(obs, a, float(r), next_obs, bool(term), bool(trunc))
             agent.train_step()
@@ -242,6 +269,8 @@ def _episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress) -> dict[str, 
         agent.end_episode(False, False, {"sim_failure": "interrupted"})
         return {"interrupted": True}
     stats = agent.end_episode(bool(term), bool(trunc), info)
+    if trace is not None and run_dir is not None:
+        trace.save(run_dir / "traces" / f"episode-{prog.episode:06d}.npz")
     rec: dict[str, Any] = {
         "episode": prog.episode,
         "step": prog.step,
