@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# setup.sh — everything sorl needs on a fresh Debian machine: a Python 3.11+ virtual environment
+# with sorl and its test extras in .venv, and TORCS with the sorlbridge robot (install-torcs.sh).
+# Idempotent: a second run only checks.
+#
+#   scripts/setup.sh            # Python + TORCS
+#   scripts/setup.sh --no-torcs # Python only
+set -euo pipefail
+
+REPO=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+VENV="${SORL_VENV:-$REPO/.venv}"
+PY="${PYTHON:-python3}"
+say() { echo "setup: $*"; }
+die() { echo "setup: error: $*" >&2; exit 1; }
+sudo_() { if [ "$(id -u)" = 0 ]; then "$@"; else sudo "$@"; fi; }
+
+command -v "$PY" >/dev/null || die "$PY not found; install Python 3.11 (apt-get install python3)"
+"$PY" -c 'import sys; sys.exit(sys.version_info < (3, 11))' \
+  || die "$PY is $("$PY" --version 2>&1); sorl needs Python >= 3.11"
+
+if [ ! -x "$VENV/bin/python" ]; then
+  if ! "$PY" -m venv "$VENV" 2>/dev/null; then
+    say "python venv module missing; installing python3-venv"
+    sudo_ apt-get update -q && sudo_ apt-get install -y -q python3-venv \
+      || die "cannot install python3-venv (apt-get failed)"
+    rm -rf "$VENV"
+    "$PY" -m venv "$VENV" || die "cannot create $VENV"
+  fi
+fi
+
+STAMP="$VENV/.sorl-setup"
+WANT=$(sha256sum "$REPO/pyproject.toml" | cut -d' ' -f1)
+if [ "$(cat "$STAMP" 2>/dev/null)" != "$WANT" ]; then
+  say "installing sorl and its test extras into $VENV"
+  "$VENV/bin/pip" install -q --upgrade pip || die "pip upgrade failed (is PyPI reachable?)"
+  "$VENV/bin/pip" install -q -e "$REPO[test,ray,stats]" || die "pip install failed; see above"
+  echo "$WANT" > "$STAMP"
+else
+  say "python environment up to date ($VENV)"
+fi
+
+if [ "${1:-}" != "--no-torcs" ]; then
+  "$REPO/scripts/install-torcs.sh"
+fi
