@@ -20,6 +20,8 @@ STOP = {"eval_every": 5, "eval_episodes": 1, "stop_after_evals": 1, "stop_return
 SURVIVAL = {"gate": "threshold", "threshold": 0.5, "avoid": "min-danger", "gate_on": "proposed"}
 # TD3 and SAC with their published settings except a smaller batch, which halves the test time.
 SMALLER = {"batch_size": 64}
+# DDPG keeps the paper-era TORCS settings but for tau: 1e-3 takes ~20k steps on this task,
+# 5e-3 about half (both measured here); the TORCS runs use 1e-3.
 
 
 def _best_eval(run_dir) -> float:
@@ -27,9 +29,9 @@ def _best_eval(run_dir) -> float:
 
 
 CASES = {
-    # DDPG with the paper-era TORCS settings (300/600 units, batch 32, tau 1e-3, OU noise).
-    "ddpg": ({}, 30_000),
-    "so-ddpg": (SURVIVAL, 30_000),
+    # DDPG with the paper-era TORCS settings (300/600 units, batch 32, OU noise).
+    "ddpg": ({"ddpg": {"tau": 5e-3}}, 30_000),
+    "so-ddpg": ({"ddpg": {"tau": 5e-3}, **SURVIVAL}, 30_000),
     "td3": ({"td3": SMALLER}, 20_000),
     "so-td3": ({"td3": SMALLER, **SURVIVAL}, 20_000),
     "sac": ({"sac": SMALLER}, 20_000),

@@ -67,7 +67,7 @@ class Agent:
         algo = self.algo
 
         def explore_fn(
-            state: Any,
+            params: Any,
             obs: jax.Array,
             noise: jax.Array,
             rand_a: jax.Array,
@@ -75,7 +75,7 @@ class Agent:
             key: jax.Array,
         ) -> tuple[jax.Array, jax.Array]:
             key, k = jax.random.split(key)
-            a = jnp.clip(algo.act(state, obs[None], k)[0] + noise, -1.0, 1.0)
+            a = jnp.clip(algo.act(params, obs[None], k)[0] + noise, -1.0, 1.0)
             return jnp.where(use_rand, rand_a, a), key
 
         def update_fn(state: Any, batch: dict, key: jax.Array) -> tuple[Any, dict, jax.Array]:
@@ -86,7 +86,8 @@ class Agent:
         self.explore_fn = explore_fn
         self.update_fn = update_fn
         self._explore = jax.jit(explore_fn)
-        self._update = jax.jit(update_fn)
+        # the old training state is dead after an update: let XLA reuse its buffers
+        self._update = jax.jit(update_fn, donate_argnums=(0,))
         self._policy = jax.jit(lambda s, o: algo.policy(s, o[None])[0])
 
     def _make_noise(self) -> OrnsteinUhlenbeck | Gaussian | None:
@@ -116,7 +117,7 @@ class Agent:
         """The policy's action for ``obs`` in the environment's units (no gate)."""
         obs = np.asarray(obs, np.float32)
         if deterministic:
-            a = np.asarray(self._policy(self.state, obs))
+            a = np.asarray(self._policy(self.state.actor, obs))
         else:
             a = self._explore_norm(obs, allow_random=False)
         return self.to_env(a)
@@ -144,7 +145,7 @@ class Agent:
 
     def _explore_norm(self, obs: np.ndarray, allow_random: bool = True) -> np.ndarray:
         noise, rand_a, warm = self._explore_inputs(allow_random)
-        a, self.key = self._explore(self.state, obs, noise, rand_a, warm, self.key)
+        a, self.key = self._explore(self.state.actor, obs, noise, rand_a, warm, self.key)
         return np.asarray(a)
 
     def explore(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:

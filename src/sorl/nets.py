@@ -101,3 +101,8 @@ class Danger(nn.Module):
 def polyak(target: object, online: object, tau: float) -> object:
     """Soft target update θ' ← τ θ + (1 - τ) θ'."""
     return jax.tree.map(lambda t, o: (1 - tau) * t + tau * o, target, online)
+
+
+def copy_tree(tree: object) -> object:
+    """A copy with fresh buffers (targets start equal to, but must not alias, the online nets)."""
+    return jax.tree.map(jnp.array, tree)

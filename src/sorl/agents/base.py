@@ -16,10 +16,12 @@ Metrics = dict[str, jax.Array]
 class Algorithm:
     """A base RL algorithm in normalised action space [-1, 1]^k.
 
-    ``init(key) -> state``; ``act(state, obs, key) -> action`` (exploring),
-    ``policy(state, obs) -> action`` (deterministic); ``update(state, batch, key) -> (state,
-    metrics)``. All are pure and jit-compatible. ``host_noise`` says whether exploration noise is
-    added on the host (DDPG, TD3) or sampled by ``act`` (SAC).
+    ``init(key) -> state``; ``act(state.actor, obs, key) -> action`` (exploring),
+    ``policy(state.actor, obs) -> action`` (deterministic): acting takes only the actor's
+    parameters, so a compiled call does not flatten the whole training state;
+    ``update(state, batch, key) -> (state, metrics)``. All are pure and jit-compatible.
+    ``host_noise`` says whether exploration noise is added on the host (DDPG, TD3) or sampled by
+    ``act`` (SAC).
     """
 
     name: str

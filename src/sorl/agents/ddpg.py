@@ -10,7 +10,7 @@ import optax
 
 from sorl.agents.base import Algorithm, Batch, Metrics
 from sorl.config import DDPGConfig
-from sorl.nets import Actor, Critic, polyak
+from sorl.nets import Actor, Critic, copy_tree, polyak
 
 
 class DDPGState(NamedTuple):
@@ -34,14 +34,16 @@ def make(cfg: DDPGConfig, obs_dim: int, act_dim: int) -> Algorithm:
         a = jnp.zeros((1, act_dim))
         pa = actor.init(ka, o)
         pc = critic.init(kc, o, a)
-        return DDPGState(pa, pc, pa, pc, actor_tx.init(pa), critic_tx.init(pc))
+        return DDPGState(
+            pa, pc, copy_tree(pa), copy_tree(pc), actor_tx.init(pa), critic_tx.init(pc)
+        )
 
-    def policy(state: DDPGState, obs: jax.Array) -> jax.Array:
-        return actor.apply(state.actor, obs)
+    def policy(params: dict, obs: jax.Array) -> jax.Array:
+        return actor.apply(params, obs)
 
-    def act(state: DDPGState, obs: jax.Array, key: jax.Array) -> jax.Array:
+    def act(params: dict, obs: jax.Array, key: jax.Array) -> jax.Array:
         del key  # exploration noise (Ornstein-Uhlenbeck) is added on the host
-        return actor.apply(state.actor, obs)
+        return actor.apply(params, obs)
 
     def update(state: DDPGState, b: Batch, key: jax.Array) -> tuple[DDPGState, Metrics]:
         del key

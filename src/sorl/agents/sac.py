@@ -10,7 +10,7 @@ import optax
 
 from sorl.agents.base import Algorithm, Batch, Metrics
 from sorl.config import SACConfig
-from sorl.nets import GaussianActor, TwinCritic, polyak
+from sorl.nets import GaussianActor, TwinCritic, copy_tree, polyak
 
 
 class SACState(NamedTuple):
@@ -49,14 +49,16 @@ def make(cfg: SACConfig, obs_dim: int, act_dim: int) -> Algorithm:
         pa = actor.init(ka, o)
         pc = critic.init(kc, o, a)
         la = jnp.log(jnp.asarray(cfg.init_alpha, jnp.float32))
-        return SACState(pa, pc, pc, la, actor_tx.init(pa), critic_tx.init(pc), alpha_tx.init(la))
+        return SACState(
+            pa, pc, copy_tree(pc), la, actor_tx.init(pa), critic_tx.init(pc), alpha_tx.init(la)
+        )
 
-    def policy(state: SACState, obs: jax.Array) -> jax.Array:
-        mean, _ = actor.apply(state.actor, obs)
+    def policy(params: dict, obs: jax.Array) -> jax.Array:
+        mean, _ = actor.apply(params, obs)
         return jnp.tanh(mean)
 
-    def act(state: SACState, obs: jax.Array, key: jax.Array) -> jax.Array:
-        mean, log_std = actor.apply(state.actor, obs)
+    def act(params: dict, obs: jax.Array, key: jax.Array) -> jax.Array:
+        mean, log_std = actor.apply(params, obs)
         return _sample(mean, log_std, key)[0]
 
     def update(state: SACState, b: Batch, key: jax.Array) -> tuple[SACState, Metrics]:

@@ -10,7 +10,7 @@ import optax
 
 from sorl.agents.base import Algorithm, Batch, Metrics
 from sorl.config import TD3Config
-from sorl.nets import Actor, TwinCritic, polyak
+from sorl.nets import Actor, TwinCritic, copy_tree, polyak
 
 
 class TD3State(NamedTuple):
@@ -36,15 +36,21 @@ def make(cfg: TD3Config, obs_dim: int, act_dim: int) -> Algorithm:
         pa = actor.init(ka, o)
         pc = critic.init(kc, o, a)
         return TD3State(
-            pa, pc, pa, pc, actor_tx.init(pa), critic_tx.init(pc), jnp.zeros((), jnp.int32)
+            pa,
+            pc,
+            copy_tree(pa),
+            copy_tree(pc),
+            actor_tx.init(pa),
+            critic_tx.init(pc),
+            jnp.zeros((), jnp.int32),
         )
 
-    def policy(state: TD3State, obs: jax.Array) -> jax.Array:
-        return actor.apply(state.actor, obs)
+    def policy(params: dict, obs: jax.Array) -> jax.Array:
+        return actor.apply(params, obs)
 
-    def act(state: TD3State, obs: jax.Array, key: jax.Array) -> jax.Array:
+    def act(params: dict, obs: jax.Array, key: jax.Array) -> jax.Array:
         del key  # Gaussian exploration noise is added on the host
-        return actor.apply(state.actor, obs)
+        return actor.apply(params, obs)
 
     def update(state: TD3State, b: Batch, key: jax.Array) -> tuple[TD3State, Metrics]:
         noise = jnp.clip(

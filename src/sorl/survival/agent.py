@@ -82,7 +82,7 @@ class SurvivalAgent(Agent):
         k_cand, sigma = sc.min_danger_candidates, sc.min_danger_sigma
 
         def so_explore(
-            state: Any,
+            params: Any,
             dparams: Any,
             obs: jax.Array,
             prev_obs: jax.Array,
@@ -92,7 +92,7 @@ class SurvivalAgent(Agent):
             use_rand: jax.Array,
             key: jax.Array,
         ) -> tuple[jax.Array, ...]:
-            a, key = explore_fn(state, obs, noise, rand_a, use_rand, key)
+            a, key = explore_fn(params, obs, noise, rand_a, use_rand, key)
             key, kc = jax.random.split(key)
             d_prev = predict(dparams, prev_obs[None], prev_act[None])[0]
             d_prop = predict(dparams, obs[None], a[None])[0]
@@ -102,14 +102,14 @@ class SurvivalAgent(Agent):
             return a, d_prev, d_prop, a_min, key
 
         def so_policy(
-            state: Any,
+            params: Any,
             dparams: Any,
             obs: jax.Array,
             prev_obs: jax.Array,
             prev_act: jax.Array,
             key: jax.Array,
         ) -> tuple[jax.Array, ...]:
-            a = self.algo.policy(state, obs[None])[0]
+            a = self.algo.policy(params, obs[None])[0]
             key, kc = jax.random.split(key)
             d_prev = predict(dparams, prev_obs[None], prev_act[None])[0]
             d_prop = predict(dparams, obs[None], a[None])[0]
@@ -127,8 +127,8 @@ class SurvivalAgent(Agent):
 
         self._so_explore = jax.jit(so_explore)
         self._so_policy = jax.jit(so_policy)
-        self._so_update = jax.jit(so_update)
-        self._d_update = jax.jit(dupdate)
+        self._so_update = jax.jit(so_update, donate_argnums=(0, 3))
+        self._d_update = jax.jit(dupdate, donate_argnums=(0,))
         self._predict = jax.jit(predict)
 
     # -- the gate ------------------------------------------------------------------------------
@@ -169,7 +169,7 @@ class SurvivalAgent(Agent):
         noise, rand_a, warm = self._explore_inputs()
         po, pa = self._prev(self.mem)
         a, d_prev, d_prop, a_min, self.key = self._so_explore(
-            self.state, self.dstate.params, obs, po, pa, noise, rand_a, warm, self.key
+            self.state.actor, self.dstate.params, obs, po, pa, noise, rand_a, warm, self.key
         )
         a, a_min = np.asarray(a), np.asarray(a_min)
         executed, fired, d = self._decide(a, float(d_prev), float(d_prop), a_min, self.mem)
@@ -185,7 +185,7 @@ class SurvivalAgent(Agent):
         obs = np.asarray(obs, np.float32)
         po, pa = self._prev(mem)
         a, d_prev, d_prop, a_min, self.key = self._so_policy(
-            self.state, self.dstate.params, obs, po, pa, self.key
+            self.state.actor, self.dstate.params, obs, po, pa, self.key
         )
         a, a_min = np.asarray(a), np.asarray(a_min)
         executed, fired, d = self._decide(a, float(d_prev), float(d_prop), a_min, mem)
