@@ -128,7 +128,7 @@ def test_reset_restarts_external_server() -> None:
 def test_silent_server_is_a_sim_failure() -> None:
     def script(i: int, a: Any) -> Any:
         if i == 5:
-            time.sleep(3.0)  # hangs, like a stopped simulator
+            time.sleep(1.2)  # hangs, like a stopped simulator
         return sensors(speedX=50.0)
 
     t0 = time.monotonic()
