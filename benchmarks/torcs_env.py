@@ -48,11 +48,11 @@ def single(steps: int) -> dict[str, float]:
     }
 
 
-def vector(steps: int, n: int = 2) -> dict[str, float]:
-    """Total env steps/s of ``n`` envs in an AsyncVectorEnv."""
+def vector(steps: int, n: int = 2, mode: str = "async") -> dict[str, float]:
+    """Total env steps/s of ``n`` envs in a vector env (``make_vec`` ``mode``)."""
     from sorl.envs.torcs.vector import make_vec
 
-    venv = make_vec(n, max_episode_steps=3000)
+    venv = make_vec(n, mode=mode, max_episode_steps=3000)
     try:
         obs, _ = venv.reset(seed=0)
         t0 = time.perf_counter()
@@ -63,7 +63,7 @@ def vector(steps: int, n: int = 2) -> dict[str, float]:
         wall = time.perf_counter() - t0
     finally:
         venv.close()
-    return {"envs": n, "steps": k * n, "wall_s": wall, "steps_per_s": k * n / wall}
+    return {"envs": n, "mode": mode, "steps": k * n, "wall_s": wall, "steps_per_s": k * n / wall}
 
 
 def resets(count: int) -> dict[str, float]:
@@ -99,6 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     result = {
         "single": single(args.steps),
         "vector2": vector(args.steps),
+        "vector2_pipelined": vector(args.steps, mode="pipelined"),
         "reset": resets(args.resets),
         "machine": {
             "cpus": os.cpu_count(),
@@ -111,9 +112,11 @@ def main(argv: list[str] | None = None) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")
     s, v, r = result["single"], result["vector2"], result["reset"]
+    vp = result["vector2_pipelined"]
     print(f"one env:      {s['steps_per_s']:8.0f} steps/s "
           f"({s['steps_per_s_incl_resets']:.0f} incl. {s['episodes_reset']} resets)")
     print(f"two envs:     {v['steps_per_s']:8.0f} steps/s total (AsyncVectorEnv)")
+    print(f"two envs:     {vp['steps_per_s']:8.0f} steps/s total (pipelined, one process)")
     print(f"reset:        {r['median_ms']:8.1f} ms median, p90 {r['p90_ms']:.1f} ms, "
           f"max {r['max_ms']:.1f} ms")
     print(f"load average: {load0:.2f} before, {result['machine']['loadavg_1min_after']:.2f} after")

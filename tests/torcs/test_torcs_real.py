@@ -299,3 +299,26 @@ def test_pauses_longer_than_the_robot_timeout() -> None:
     finally:
         env.close()
     assert not torcs_pids()
+
+
+def test_pipelined_vector_env_matches_single_env() -> None:
+    from sorl.envs.torcs.vector import make_vec
+
+    venv = make_vec(2, mode="pipelined", max_episode_steps=50)
+    single = TorcsLaneKeepingEnv(max_episode_steps=50)
+    try:
+        obs, _ = venv.reset(seed=0)
+        one, _ = single.reset()
+        for k in range(60):
+            obs, _, term, trunc, _ = venv.step(np.stack([pcontroller(o) for o in obs]))
+            if k < 50:
+                one, *_ = single.step(pcontroller(one))
+                np.testing.assert_array_equal(obs[0], one)
+                np.testing.assert_array_equal(obs[1], one)
+            if k == 49:
+                assert trunc.all()
+        assert not (term | trunc).any()  # reset on step 51, then stepping again
+    finally:
+        venv.close()
+        single.close()
+    assert not torcs_pids()

@@ -103,6 +103,8 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
             gym_torcs, ``"127.0.0.1:3001"``) instead of launching TORCS; ``reset`` then asks it
             to restart the race (``meta 1``).
         angles: the 19 range-finder angles (degrees) sent in the handshake.
+        info_sensors: put the raw sensors in ``info["sensors"]`` at every step (False saves
+            the vector envs the cost of batching them).
     """
 
     metadata = {"render_modes": []}  # noqa: RUF012 -- Gymnasium's convention
@@ -126,6 +128,7 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
         sim_timeout_s: float = 1.0,
         server: str | None = None,
         angles: tuple[float, ...] = DEFAULT_ANGLES,
+        info_sensors: bool = True,
     ) -> None:
         if reward not in REWARDS:
             raise ValueError(f"reward must be one of {REWARDS}, not {reward!r}")
@@ -144,8 +147,10 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
         self.backwards_steps = int(backwards_steps)
         self.sim_timeout_s = float(sim_timeout_s)
         self.angles = tuple(angles)
+        self.info_sensors = bool(info_sensors)
         self.reply_timeout_s = reply_timeout_ms / 1000.0
         self._last_step_t = 0.0
+        self._paused = False
 
         inf = np.inf
         low = np.array([-1.0] + [-1 / 200] * 19 + [-inf] * 8 + [0.0], dtype=np.float32)
@@ -288,6 +293,15 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
         self, action: np.ndarray
     ) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
         """One control step (0.02 s of simulated time)."""
+        self.send_action(action)
+        return self.finish_step()
+
+    def send_action(self, action: np.ndarray) -> None:
+        """First half of :meth:`step`: send the action (the simulator then runs the step).
+
+        With :meth:`finish_step`, lets one process overlap the steps of several instances
+        (see :func:`sorl.envs.torcs.vector.make_vec` ``mode="pipelined"``).
+        """
         if self._done or self._client is None:
             raise RuntimeError("call reset() before step() (the episode is over)")
         if self.action_mode == "3d":
@@ -303,6 +317,11 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
         paused = now - self._last_step_t > self.reply_timeout_s
         self._last_step_t = now
         self._client.send_action(steer, accel, brake, **self._action_kw())
+        self._paused = paused
+
+    def finish_step(self) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
+        """Second half of :meth:`step`: wait for the observation and score it."""
+        paused = self._paused
         info: dict[str, Any] = {}
         try:
             s = self._recv()
@@ -367,7 +386,8 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
             termination = "time_limit"
         self._done = terminated or truncated
         info["termination"] = termination
-        info["sensors"] = s
+        if self.info_sensors:
+            info["sensors"] = s
         return obs, reward, terminated, truncated, self._info(info)
 
     def _info(self, info: dict[str, Any]) -> dict[str, Any]:
