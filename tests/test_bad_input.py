@@ -102,7 +102,7 @@ def test_resume_mismatch_and_occupied_run_dir_damage_nothing(capsys, tmp_path):
 def test_api_typed_errors(pendulum):
     with pytest.raises(ConfigError, match="unknown algorithm"):
         sorl.make_agent("a3c", pendulum)
-    with pytest.raises(ConfigError, match="label: unknown value .bogus."):
+    with pytest.raises(ConfigError, match=r"label: unknown value .bogus."):
         sorl.make_agent("so-ddpg", pendulum, label="bogus")
     with pytest.raises(ConfigError, match="unknown setting"):
         sorl.make_agent("ddpg", pendulum, gate_on_mars=True)
