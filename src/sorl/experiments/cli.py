@@ -1,0 +1,90 @@
+"""``sorl reproduce`` and ``sorl report``: argument parsing and one-line errors."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import typing
+from pathlib import Path
+
+from sorl.errors import SorlError
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> typing.NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _fail(prog: str, e: Exception) -> int:
+    print(f"{prog}: error: {e}", file=sys.stderr)
+    return 2
+
+
+def reproduce_main(argv: list[str]) -> int:
+    """``sorl reproduce fig5|fig6|all|GRID.toml [--preset P] [--seeds N] [--results DIR]
+    [--workers N] [--ray ADDRESS|auto|local]``."""
+    p = _Parser(prog="sorl reproduce",
+                description="Run an experiment grid of the paper (see docs/reproduce.md).")
+    p.add_argument("grid", help="fig5, fig6, all, or a path to a grid .toml file")
+    p.add_argument("--preset", default="paper", help="a preset of the grid file: quick or paper")
+    p.add_argument("--seeds", type=int, default=None, help="seeds per variant (default: grid's)")
+    p.add_argument("--results", default="results", help="results directory (default results/)")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                   help="runs at a time (default: the number of cores)")
+    p.add_argument("--ray", default=None, metavar="ADDRESS",
+                   help="run as Ray tasks on the cluster at ADDRESS (HOST:PORT, auto), or on a "
+                        "private local instance (local)")
+    p.add_argument("--no-progress", action="store_true", help="no live progress view")
+    p.add_argument("--no-report", action="store_true", help="do not write the report at the end")
+    ns = p.parse_args(argv)
+    if ns.workers < 1:
+        p.error("--workers must be >= 1")
+    from sorl.experiments.grid import load_grids
+    from sorl.experiments.runner import command_line, run_grids
+
+    try:
+        grids = load_grids(ns.grid, ns.preset, ns.seeds)
+
+        def rate() -> float:
+            from sorl.experiments.speed import matmul_rate
+
+            return matmul_rate()
+
+        res = run_grids(grids, Path(ns.results), ns.preset, workers=ns.workers,
+                        ray_address=ns.ray, command=command_line(["reproduce", *argv]),
+                        progress=not ns.no_progress, rate_fn=rate)
+    except SorlError as e:
+        return _fail("sorl reproduce", e)
+    except KeyboardInterrupt:
+        print("sorl reproduce: interrupted; run the same command again to resume",
+              file=sys.stderr)
+        return 130
+    print(f"sorl reproduce: {res.done} run(s) trained, {res.skipped} already complete, "
+          f"{len(res.failed)} failed, {res.wall_s:.0f} s", file=sys.stderr)
+    if not ns.no_report:
+        from sorl.experiments.report import write_report
+
+        try:
+            path = write_report(Path(ns.results))
+        except SorlError as e:
+            return _fail("sorl reproduce", e)
+        print(f"sorl reproduce: report in {path}", file=sys.stderr)
+    return 1 if res.failed else 0
+
+
+def report_main(argv: list[str]) -> int:
+    """``sorl report RESULTS_DIR``: report.md and PNG figures from a results directory."""
+    p = _Parser(prog="sorl report",
+                description="Write RESULTS_DIR/report.md and figures (docs/metrics.md).")
+    p.add_argument("results", help="a results directory written by sorl reproduce")
+    p.add_argument("--reps", type=int, default=None, help="bootstrap replications")
+    ns = p.parse_args(argv)
+    from sorl.experiments.report import write_report
+
+    try:
+        path = write_report(Path(ns.results), reps=ns.reps)
+    except SorlError as e:
+        return _fail("sorl report", e)
+    print(path)
+    return 0

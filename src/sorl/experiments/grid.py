@@ -1,0 +1,425 @@
+"""Experiment grids as data: ``experiments/<name>.toml`` → the list of runs to train.
+
+A grid file names the environment, the variants (algorithm + settings, and the reward they are
+trained on), the seeds, the budget, the evaluation schedule, the pre-registered targets R* and
+presets (``[preset.quick]``, ``[preset.paper]``) that override any of these. Every field is
+checked strictly: an unknown field or a bad value is a :class:`GridError` naming the field.
+See ``docs/reproduce.md`` for the format.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import hashlib
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from sorl.errors import ConfigError, SorlError
+
+#: Where the named grids live (the repository's ``experiments/``).
+GRIDS_DIR = Path(__file__).resolve().parents[3] / "experiments"
+NAMED = ("fig5", "fig6")
+
+# Top-level keys a grid file (and a preset, except name/variant/claim/preset) may hold.
+_TOP = {
+    "name": str,
+    "title": str,
+    "env": str,
+    "env_kwargs": dict,
+    "seeds": int,
+    "episodes": int,
+    "eval_every": int,
+    "eval_episodes": int,
+    "confirm_evals": int,
+    "trace_every": int,
+    "checkpoint_every": int,
+    "target": (dict, float, int),
+    "settings": dict,
+    "variant": list,
+    "claim": list,
+    "preset": dict,
+}
+_PRESET_KEYS = set(_TOP) - {"name", "variant", "claim", "preset", "title"}
+_VARIANT_KEYS = {"name", "algo", "reward", "settings", "label"}
+_CLAIM_KEYS = {"id", "text", "kind", "pairs", "variants", "baseline"}
+_CLAIM_KINDS = ("faster", "insensitive")
+# Settings the grid structure owns: giving them in [settings] would silently fight the grid.
+_OWNED = {
+    "algo", "env", "env_kwargs", "seed", "episodes", "steps", "run_dir", "eval_every",
+    "eval_episodes", "stop_after_evals", "stop_return", "trace_every", "checkpoint_every",
+    "progress", "tensorboard",
+}  # fmt: skip
+
+
+class GridError(SorlError, ValueError):
+    """A grid file is missing, malformed, or has an unknown field or a bad value."""
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One arm of a grid: an algorithm with its settings, trained on one reward."""
+
+    name: str
+    algo: str
+    reward: str | None
+    settings: dict[str, Any]
+
+    @property
+    def label(self) -> str | None:
+        """The NA label shape (survival variants only)."""
+        if not self.algo.startswith("so-"):
+            return None
+        sv = self.settings.get("survival", {})
+        return str(self.settings.get("label", sv.get("label", "gaussian")))
+
+
+@dataclass(frozen=True)
+class Claim:
+    """A claim of the paper and the comparison that tests it."""
+
+    id: int
+    text: str
+    kind: str  # "faster": every (so, base) pair; "insensitive": variants vs each other
+    pairs: tuple[tuple[str, str], ...] = ()
+    variants: tuple[str, ...] = ()
+    baseline: str = ""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One training run of a grid: its identity, where it lives, and its full config."""
+
+    run_id: str
+    grid: str
+    variant: str
+    seed: int
+    config: dict[str, Any]  # nested TrainConfig settings, run_dir excluded
+
+    def train_config(self, run_dir: str | Path) -> Any:
+        """The validated :class:`~sorl.config.TrainConfig` of this run."""
+        from sorl.config import TrainConfig, from_dict, validate
+
+        data = copy.deepcopy(self.config)
+        data["run_dir"] = str(run_dir)
+        return validate(from_dict(TrainConfig, data))
+
+
+@dataclass
+class Grid:
+    """A grid file with one preset applied."""
+
+    name: str
+    title: str
+    path: Path
+    preset: str
+    env: str
+    env_kwargs: dict[str, Any]
+    seeds: int
+    episodes: int
+    eval_every: int
+    eval_episodes: int
+    confirm_evals: int
+    trace_every: int
+    checkpoint_every: int
+    target: dict[str, float]
+    settings: dict[str, Any]
+    variants: list[Variant]
+    claims: list[Claim] = field(default_factory=list)
+    file_sha256: str = ""
+
+    def variant(self, name: str) -> Variant:
+        for v in self.variants:
+            if v.name == name:
+                return v
+        raise KeyError(name)
+
+    def target_for(self, v: Variant) -> float:
+        """R* of variant ``v`` (by its reward; ``default`` when the env has no reward option)."""
+        return self.target[v.reward if v.reward is not None else "default"]
+
+    def max_steps(self) -> int | None:
+        ms = self.env_kwargs.get("max_episode_steps")
+        return int(ms) if ms is not None else None
+
+    def runs(self) -> list[RunSpec]:
+        """Every (variant, seed) run, in a stable order (variant, then seed)."""
+        return [self._run(v, s) for v in self.variants for s in range(self.seeds)]
+
+    def _run(self, v: Variant, seed: int) -> RunSpec:
+        cfg = _run_config(self, v, seed)
+        return RunSpec(run_id(cfg), self.name, v.name, seed, cfg)
+
+    def plan_hash(self) -> str:
+        """Hash of what the grid means (the configs of seed 0 of every variant and the claims):
+        comments and layout of the file do not change it; another preset or setting does."""
+        data = {
+            "runs": [_run_config(self, v, 0) for v in self.variants],
+            "variants": [v.name for v in self.variants],
+            "claims": [dataclasses.asdict(c) for c in self.claims],
+        }
+        return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
+
+
+# -- identity --------------------------------------------------------------------------------
+def _identity(cfg: dict[str, Any]) -> dict[str, Any]:
+    """The settings that change what a run computes: bookkeeping and unused sections dropped."""
+    base = cfg["algo"].removeprefix("so-")
+    out = {k: v for k, v in cfg.items() if k not in ("run_dir", "progress", "tensorboard")}
+    for section in ("ddpg", "td3", "sac"):
+        if section != base:
+            out.pop(section, None)
+    if not cfg["algo"].startswith("so-"):
+        out.pop("survival", None)
+    return out
+
+
+def run_id(cfg: dict[str, Any]) -> str:
+    """Readable, content-addressed run name: ``so-ddpg-paper-a-gaussian-s0-1a2b3c4d``.
+
+    Two grids that ask for the same run (fig5's and fig6's DDPG on reward A) get the same id,
+    so it is trained once and shared.
+    """
+    h = hashlib.sha256(json.dumps(_identity(cfg), sort_keys=True).encode()).hexdigest()[:8]
+    parts = [cfg["algo"]]
+    reward = cfg.get("env_kwargs", {}).get("reward")
+    if reward is not None:
+        parts.append(str(reward))
+    if cfg["algo"].startswith("so-"):
+        parts.append(str(cfg["survival"]["label"]))
+    parts.append(f"s{cfg['seed']}")
+    parts.append(h)
+    return "-".join(parts)
+
+
+def _run_config(g: Grid, v: Variant, seed: int) -> dict[str, Any]:
+    from sorl.api import _nest
+    from sorl.config import TrainConfig, merge, to_dict, validate
+
+    env_kwargs = dict(g.env_kwargs)
+    if v.reward is not None:
+        env_kwargs["reward"] = v.reward
+    top = {
+        "seed": seed,
+        "env": g.env,
+        "env_kwargs": env_kwargs,
+        "episodes": g.episodes,
+        "steps": 0,
+        "eval_every": g.eval_every,
+        "eval_episodes": g.eval_episodes,
+        "stop_after_evals": g.confirm_evals,
+        "stop_return": g.target_for(v),
+        "trace_every": g.trace_every,
+        "checkpoint_every": g.checkpoint_every,
+        "progress": False,
+        "tensorboard": False,
+    }
+    where = f"{g.path.name}: variant {v.name!r}"
+    try:
+        cfg = merge(TrainConfig(algo=v.algo), _nest(v.algo, g.settings))  # type: ignore[arg-type]
+        cfg = merge(cfg, _nest(v.algo, v.settings))
+        cfg = validate(merge(cfg, top))
+    except ConfigError as e:
+        raise GridError(f"{where}: {e}") from None
+    d = to_dict(cfg)
+    d.pop("run_dir", None)
+    if not math.isfinite(d["stop_return"]):
+        raise GridError(f"{where}: target R* must be a finite number")
+    return d
+
+
+# -- loading ---------------------------------------------------------------------------------
+def grid_path(name: str) -> Path:
+    """``fig5`` → ``experiments/fig5.toml``; a path to a ``.toml`` file is taken as is."""
+    if name.endswith(".toml") or "/" in name:
+        p = Path(name)
+        if not p.exists():
+            raise GridError(f"grid file {p} not found; check the path")
+        return p
+    p = GRIDS_DIR / f"{name}.toml"
+    if not p.exists():
+        known = sorted(q.stem for q in GRIDS_DIR.glob("*.toml"))
+        raise GridError(f"unknown grid {name!r}; choose one of {', '.join(known)}, all, or a "
+                        "path to a grid .toml file")
+    return p
+
+
+def _check_type(where: str, key: str, value: Any, tp: Any) -> None:
+    tps = tp if isinstance(tp, tuple) else (tp,)
+    ok = isinstance(value, tps) and not (isinstance(value, bool) and bool not in tps)
+    if not ok:
+        names = " or ".join(t.__name__ for t in tps)
+        raise GridError(f"{where}: {key} must be {names}, got {value!r}")
+
+
+def _check_keys(where: str, data: dict[str, Any], known: set[str]) -> None:
+    for k in data:
+        if k not in known:
+            raise GridError(f"{where}: unknown field {k!r}; known: {', '.join(sorted(known))}")
+
+
+def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _deep_merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def load_grid(name: str, preset: str = "paper", seeds: int | None = None) -> Grid:
+    """Read and validate grid ``name`` (or a path) with ``preset`` applied; ``seeds`` overrides.
+
+    Raises :class:`GridError` with the file and the field on any problem.
+    """
+    path = grid_path(name)
+    raw_bytes = path.read_bytes()
+    try:
+        raw = tomllib.loads(raw_bytes.decode())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise GridError(f"grid file {path} is not valid TOML ({e}); fix the syntax") from None
+    where = path.name
+    _check_keys(where, raw, set(_TOP))
+    for k, v in raw.items():
+        _check_type(where, k, v, _TOP[k])
+    presets = raw.get("preset", {})
+    for pname, pdata in presets.items():
+        _check_type(where, f"preset.{pname}", pdata, dict)
+        _check_keys(f"{where}: [preset.{pname}]", pdata, _PRESET_KEYS)
+        for k, v in pdata.items():
+            _check_type(f"{where}: [preset.{pname}]", k, v, _TOP[k])
+    if preset not in presets:
+        raise GridError(f"{where}: unknown preset {preset!r}; this grid has "
+                        f"{', '.join(presets) or 'none'}")
+    data = _deep_merge({k: v for k, v in raw.items() if k != "preset"}, presets[preset])
+    for req in ("name", "env", "variant", "target"):
+        if req not in data:
+            raise GridError(f"{where}: missing field {req!r}")
+    ints = {
+        "seeds": (data.get("seeds", 5), 1),
+        "episodes": (data.get("episodes", 0), 1),
+        "eval_every": (data.get("eval_every", 10), 1),
+        "eval_episodes": (data.get("eval_episodes", 1), 1),
+        "confirm_evals": (data.get("confirm_evals", 3), 0),
+        "trace_every": (data.get("trace_every", 0), 0),
+        "checkpoint_every": (data.get("checkpoint_every", 10), 1),
+    }
+    for k, (v, lo) in ints.items():
+        if v < lo:
+            raise GridError(f"{where} (preset {preset}): {k} must be >= {lo}, got {v}")
+    if seeds is not None:
+        if seeds < 1:
+            raise GridError(f"--seeds must be >= 1, got {seeds}")
+        ints["seeds"] = (seeds, 1)
+    settings = data.get("settings", {})
+    owned = sorted(set(settings) & _OWNED)
+    if owned:
+        raise GridError(f"{where}: settings.{owned[0]} is set by the grid itself; use the "
+                        "top-level field (or remove it)")
+    target = data["target"]
+    if not isinstance(target, dict):
+        target = {"default": target}
+    for k, v in target.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise GridError(f"{where}: target.{k} must be a finite number, got {v!r}")
+    variants = [_variant(where, i, v) for i, v in enumerate(data["variant"])]
+    if not variants:
+        raise GridError(f"{where}: no [[variant]]")
+    names = [v.name for v in variants]
+    dup = {n for n in names if names.count(n) > 1}
+    if dup:
+        raise GridError(f"{where}: variant name {sorted(dup)[0]!r} is used twice")
+    for v in variants:
+        key = v.reward if v.reward is not None else "default"
+        if key not in target:
+            raise GridError(f"{where}: variant {v.name!r} trains on {key!r} but target has no "
+                            f"{key!r} entry (R* per reward)")
+    claims = [_claim(where, i, c, set(names)) for i, c in enumerate(data.get("claim", []))]
+    g = Grid(
+        name=str(data["name"]),
+        title=str(data.get("title", data["name"])),
+        path=path,
+        preset=preset,
+        env=str(data["env"]),
+        env_kwargs=dict(data.get("env_kwargs", {})),
+        seeds=ints["seeds"][0],
+        episodes=ints["episodes"][0],
+        eval_every=ints["eval_every"][0],
+        eval_episodes=ints["eval_episodes"][0],
+        confirm_evals=ints["confirm_evals"][0],
+        trace_every=ints["trace_every"][0],
+        checkpoint_every=ints["checkpoint_every"][0],
+        target={k: float(v) for k, v in target.items()},
+        settings=settings,
+        variants=variants,
+        claims=claims,
+        file_sha256=hashlib.sha256(raw_bytes).hexdigest(),
+    )
+    g.runs()  # builds every config: a bad setting fails here, naming the variant
+    return g
+
+
+def _variant(where: str, i: int, v: Any) -> Variant:
+    w = f"{where}: variant[{i}]"
+    if not isinstance(v, dict):
+        raise GridError(f"{w} must be a table ([[variant]])")
+    _check_keys(w, v, _VARIANT_KEYS)
+    for req in ("name", "algo"):
+        if req not in v:
+            raise GridError(f"{w}: missing field {req!r}")
+        _check_type(w, req, v[req], str)
+    from sorl.config import ALGOS
+
+    if v["algo"] not in ALGOS:
+        raise GridError(f"{w}: algo: unknown algorithm {v['algo']!r}; choose one of "
+                        f"{', '.join(ALGOS)}")
+    settings = dict(v.get("settings", {}))
+    _check_type(w, "settings", settings, dict)
+    owned = sorted(set(settings) & _OWNED)
+    if owned:
+        raise GridError(f"{w}: settings.{owned[0]} is set by the grid itself")
+    if "label" in v:
+        _check_type(w, "label", v["label"], str)
+        settings.setdefault("survival", {})["label"] = v["label"]
+    reward = v.get("reward")
+    if reward is not None:
+        _check_type(w, "reward", reward, str)
+    return Variant(str(v["name"]), str(v["algo"]), reward, settings)
+
+
+def _claim(where: str, i: int, c: Any, names: set[str]) -> Claim:
+    w = f"{where}: claim[{i}]"
+    if not isinstance(c, dict):
+        raise GridError(f"{w} must be a table ([[claim]])")
+    _check_keys(w, c, _CLAIM_KEYS)
+    for req in ("id", "text", "kind"):
+        if req not in c:
+            raise GridError(f"{w}: missing field {req!r}")
+    if c["kind"] not in _CLAIM_KINDS:
+        raise GridError(f"{w}: kind must be one of {', '.join(_CLAIM_KINDS)}, got {c['kind']!r}")
+    pairs = tuple(tuple(p) for p in c.get("pairs", []))
+    variants = tuple(c.get("variants", []))
+    baseline = str(c.get("baseline", ""))
+    used = [x for p in pairs for x in p] + list(variants) + ([baseline] if baseline else [])
+    for p in pairs:
+        if len(p) != 2:
+            raise GridError(f"{w}: pairs must be [improved, baseline] pairs, got {list(p)}")
+    for n in used:
+        if n not in names:
+            raise GridError(f"{w}: unknown variant {n!r}")
+    if c["kind"] == "faster" and not pairs:
+        raise GridError(f"{w}: a 'faster' claim needs pairs = [[improved, baseline], ...]")
+    if c["kind"] == "insensitive" and (len(variants) < 2 or not baseline):
+        raise GridError(f"{w}: an 'insensitive' claim needs variants (>= 2) and a baseline")
+    return Claim(int(c["id"]), str(c["text"]), str(c["kind"]), pairs, variants, baseline)  # type: ignore[arg-type]
+
+
+def load_grids(which: str, preset: str, seeds: int | None = None) -> list[Grid]:
+    """``fig5``, ``fig6``, ``all`` (both) or a path → the grids to run."""
+    names = list(NAMED) if which == "all" else [which]
+    return [load_grid(n, preset, seeds) for n in names]

@@ -1,0 +1,147 @@
+"""Per-run metrics, as pure functions of a run's episode and evaluation records.
+
+The records are those of ``episodes.jsonl`` and ``evals.jsonl`` (see :mod:`sorl.trainer`). Each
+definition is written once here and explained in ``docs/metrics.md``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+Records = Sequence[dict[str, Any]]
+
+#: How many of the last evaluations make the final return.
+FINAL_EVALS = 3
+
+
+def running_max(returns: Sequence[float]) -> np.ndarray:
+    """The paper's "max achieved total reward" curve: best episode return so far, per episode."""
+    r = np.asarray(returns, np.float64)
+    return np.maximum.accumulate(r) if r.size else r
+
+
+def episode_returns(episodes: Records) -> np.ndarray:
+    """Training episode returns, in episode order."""
+    return np.asarray([e["return"] for e in episodes], np.float64)
+
+
+def eval_passes(ev: dict[str, Any], target: float) -> bool:
+    """One evaluation (noise-free, gate-free) survived the max-allowed step and reached R*."""
+    ret = ev.get("eval_return")
+    return (
+        ret is not None
+        and float(ev.get("eval_survived") or 0.0) >= 1.0
+        and float(ret) >= target
+    )
+
+
+@dataclass(frozen=True)
+class Convergence:
+    """Episodes to convergence of one run; ``episode`` is the budget when not ``converged``."""
+
+    episode: int
+    converged: bool
+
+
+def convergence(evals: Records, target: float, budget: int) -> Convergence:
+    """The first training episode count from which an evaluation survives and reaches ``target``.
+
+    ``evals[i]["episode"]`` is the number of training episodes done before evaluation i. A run
+    that never passes is censored: ``Convergence(budget, False)``. A run that passes and later
+    fails again still converged at its first pass (the definition looks for the first one).
+    """
+    for ev in evals:
+        if eval_passes(ev, target):
+            return Convergence(int(ev["episode"]), True)
+    return Convergence(int(budget), False)
+
+
+def survived(ep: dict[str, Any]) -> bool:
+    """A training episode reached the max-allowed step (truncated, not terminated, no sim
+    failure)."""
+    return bool(ep.get("truncated")) and not ep.get("terminated") and not ep.get("sim_failure")
+
+
+def survival_rate(episodes: Records) -> float:
+    """Fraction of training episodes that reached the max-allowed step (NaN with none)."""
+    if not episodes:
+        return float("nan")
+    return float(np.mean([survived(e) for e in episodes]))
+
+
+def eval_survival_rate(evals: Records) -> float:
+    """Fraction of evaluations (noise-free, gate-free) that reached the max-allowed step."""
+    if not evals:
+        return float("nan")
+    return float(np.mean([float(e.get("eval_survived") or 0.0) for e in evals]))
+
+
+def gate_activations(episodes: Records) -> np.ndarray:
+    """Gate firings per training episode (0 for agents without a gate)."""
+    return np.asarray([float(e.get("gate_activations") or 0) for e in episodes], np.float64)
+
+
+def crashes_per_1000(episodes: Records) -> float:
+    """Early terminations (off track, stuck, collision, backwards) per 1000 training episodes."""
+    if not episodes:
+        return float("nan")
+    crashes = sum(bool(e.get("terminated")) for e in episodes)
+    return 1000.0 * crashes / len(episodes)
+
+
+def final_return(evals: Records, k: int = FINAL_EVALS) -> float:
+    """Mean evaluation return over the last ``k`` evaluations (NaN with none)."""
+    rets = [float(e["eval_return"]) for e in evals if e.get("eval_return") is not None]
+    if not rets:
+        return float("nan")
+    return float(np.mean(rets[-k:]))
+
+
+def terminations(episodes: Records) -> dict[str, int]:
+    """Count of each early-termination reason (``info["termination"]``) in training."""
+    out: dict[str, int] = {}
+    for e in episodes:
+        if e.get("terminated"):
+            k = str(e.get("termination") or "terminated")
+            out[k] = out.get(k, 0) + 1
+    return out
+
+
+def aligned_curves(curves: Sequence[np.ndarray], length: int) -> np.ndarray:
+    """Running-max curves of several runs on one episode axis of ``length``.
+
+    A run that stopped early (convergence confirmed) keeps its last value: the best return it
+    achieved does not go down after it stops. A run with no episodes is all NaN.
+    """
+    out = np.full((len(curves), length), np.nan)
+    for i, c in enumerate(curves):
+        n = min(len(c), length)
+        if n:
+            out[i, :n] = c[:n]
+            out[i, n:] = c[n - 1]
+    return out
+
+
+def run_metrics(
+    episodes: Records, evals: Records, target: float, budget: int
+) -> dict[str, Any]:
+    """Every scalar metric of one run, as a JSON-ready dict."""
+    conv = convergence(evals, target, budget)
+    ga = gate_activations(episodes)
+    rm = running_max(episode_returns(episodes))
+    return {
+        "episodes": len(episodes),
+        "convergence_episode": conv.episode,
+        "converged": conv.converged,
+        "final_return": final_return(evals),
+        "max_return": float(rm[-1]) if rm.size else float("nan"),
+        "survival_rate": survival_rate(episodes),
+        "eval_survival_rate": eval_survival_rate(evals),
+        "gate_activations_per_episode": float(ga.mean()) if ga.size else float("nan"),
+        "crashes_per_1000": crashes_per_1000(episodes),
+        "terminations": terminations(episodes),
+    }

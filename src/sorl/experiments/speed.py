@@ -1,0 +1,56 @@
+"""The compute lower bound of a run: updates × FLOPs per update ÷ the machine's matmul rate.
+
+FLOPs per update are XLA's own count (``cost_analysis`` of the compiled update, as in
+``benchmarks/train_throughput.py``); the rate is a sustained float32 matrix multiply through XLA,
+measured once per ``sorl reproduce`` invocation. The bound ignores acting, the simulator and
+evaluation, so wall time / bound says how far a run is from being bound by arithmetic.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+
+def matmul_rate(n: int = 1024, reps: int = 20) -> float:
+    """Sustained float32 ``n×n`` matrix-multiply rate of this machine through XLA, FLOP/s."""
+    import jax
+    import jax.numpy as jnp
+
+    a = jnp.ones((n, n), jnp.float32)
+    f = jax.jit(lambda x: x @ x)
+    f(a).block_until_ready()
+    best = float("inf")
+    for _ in range(3):
+        t = time.perf_counter()
+        for _ in range(reps):
+            y = f(a)
+        y.block_until_ready()
+        best = min(best, (time.perf_counter() - t) / reps)
+    return 2.0 * n**3 / best
+
+
+def _flops(lowered: Any) -> float:
+    cost = lowered.compile().cost_analysis()
+    if isinstance(cost, list):  # older jax: one dict per device
+        cost = cost[0]
+    return float((cost or {}).get("flops", float("nan")))
+
+
+def flops_per_update(agent: Any) -> float:
+    """XLA's FLOP count of one gradient update of ``agent`` (with the NA function's update for
+    survival agents, which run both in one compiled step)."""
+    batch = agent.replay.gather(np.zeros(agent.algo.batch_size, np.int64))
+    if getattr(agent, "survival", False):
+        dbatch = agent.labelled.gather(np.zeros(agent.cfg.survival.batch_size, np.int64))
+        return _flops(agent._so_update.lower(agent.state, batch, agent.key, agent.dstate, dbatch))
+    return _flops(agent._update.lower(agent.state, batch, agent.key))
+
+
+def lower_bound_s(updates: int, flops: float, rate: float) -> float:
+    """Seconds the run's updates need at the measured matmul rate (NaN if unknown)."""
+    if not (rate > 0 and np.isfinite(flops)):
+        return float("nan")
+    return updates * flops / rate

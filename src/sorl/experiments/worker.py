@@ -1,0 +1,72 @@
+"""What one worker process does for one run: build the env and agent through the API, train
+(resuming from the run's checkpoint if it has one), and record the speed facts.
+
+Kept free of heavy imports at module level: spawned workers (and Ray workers) import this
+module to unpickle :func:`execute_run`.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+# The small files of a run that travel back from a Ray node without the shared results dir
+# (checkpoints stay behind: they hold the replay buffer).
+SHIPPED = ("config.toml", "episodes.jsonl", "evals.jsonl", "summary.json", "speed.json")
+
+
+def execute_run(task: dict[str, Any]) -> dict[str, Any]:
+    """Train the run described by ``task`` (``run_dir``, ``config``; optionally ``results`` and
+    ``token`` to detect a shared results dir) and return its summary.
+
+    A run directory that already holds a run is resumed (exactly, from its latest checkpoint;
+    from scratch if it was killed before the first one).
+    """
+    rd = Path(task["run_dir"])
+    ship = False
+    if task.get("token"):
+        # On a Ray node that does not see the driver's results dir, train in a temporary dir
+        # and send the small files back.
+        m = Path(task["results"]) / "manifest.json"
+        ship = not (m.exists() and task["token"] in m.read_text())
+    work = Path(tempfile.mkdtemp(prefix="sorl-run-")) / rd.name if ship else rd
+    try:
+        summary = _train(work, task["config"])
+        out: dict[str, Any] = {"summary": summary}
+        if ship:
+            out["files"] = {f: (work / f).read_bytes() for f in SHIPPED if (work / f).exists()}
+            traces = work / "traces"
+            for p in sorted(traces.glob("*.npz")) if traces.exists() else []:
+                out["files"][f"traces/{p.name}"] = p.read_bytes()
+        return out
+    finally:
+        if ship:
+            shutil.rmtree(work.parent, ignore_errors=True)
+
+
+def _train(rd: Path, config: dict[str, Any]) -> dict[str, Any]:
+    import dataclasses
+
+    from sorl.api import agent_from_config, make_env, train
+    from sorl.config import TrainConfig, from_dict, validate
+    from sorl.experiments.speed import flops_per_update
+
+    cfg = validate(dataclasses.replace(from_dict(TrainConfig, config), run_dir=str(rd)))
+    resume = (rd / "config.toml").exists() or (rd / "checkpoints" / "latest.pkl").exists()
+    env = make_env(cfg.env, **cfg.env_kwargs)
+    try:
+        agent = agent_from_config(cfg, env)
+        summary = train(agent, env, run_dir=rd, resume=resume)
+        try:
+            flops = flops_per_update(agent)
+        except Exception:  # a speed fact must never fail a finished run
+            flops = float("nan")
+    finally:
+        env.close()
+    speed = {"updates": summary["updates"], "wall_s": summary["wall_s"],
+             "flops_per_update": flops if flops == flops else None}
+    (rd / "speed.json").write_text(json.dumps(speed) + "\n")
+    return summary
