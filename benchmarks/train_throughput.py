@@ -60,18 +60,25 @@ def matmul_rate(n: int = 1024, reps: int = 30) -> float:
     return 2 * n**3 / best
 
 
-def sorl_rate(algo: str, steps: int, warm: int) -> dict[str, float]:
-    import gymnasium as gym
-    import jax
+class SorlLoop:
+    """One agent and its environment, stepped as the trainer does (act, step, observe, update)."""
 
-    import sorl
+    def __init__(self, algo: str, warm: int):
+        import gymnasium as gym
 
-    env = gym.make("InvertedPendulum-v5")
-    agent = sorl.make_agent(algo, env, seed=0, warmup_steps=warm, gate="threshold")
+        import sorl
 
-    def run(n: int) -> float:
-        obs, _ = env.reset(seed=0)
-        agent.begin_episode()
+        self.env = gym.make("InvertedPendulum-v5")
+        self.agent = sorl.make_agent(algo, self.env, seed=0, warmup_steps=warm, gate="threshold")
+        self.obs, _ = self.env.reset(seed=0)
+        self.agent.begin_episode()
+        self.seconds = 0.0
+        self.steps = 0
+
+    def run(self, n: int, timed: bool = True) -> None:
+        import jax
+
+        agent, env, obs = self.agent, self.env, self.obs
         t = time.perf_counter()
         for _ in range(n):
             a, _ = agent.explore(obs)
@@ -84,15 +91,29 @@ def sorl_rate(algo: str, steps: int, warm: int) -> dict[str, float]:
                 agent.begin_episode()
                 obs, _ = env.reset()
         jax.block_until_ready(agent.state)
-        return time.perf_counter() - t
+        self.obs = obs
+        if timed:
+            self.seconds += time.perf_counter() - t
+            self.steps += n
 
-    run(warm + 200)  # warm-up and compilation
-    dt = run(steps)
-    batch = agent._sample()
-    flops = agent._update.lower(agent.state, batch, agent.key).compile().cost_analysis()
-    if isinstance(flops, list):
-        flops = flops[0]
-    return {"steps_per_s": steps / dt, "flops_per_update": float(flops.get("flops", 0.0))}
+    def flops_per_update(self) -> float:
+        a = self.agent
+        cost = a._update.lower(a.state, a._sample(), a.key).compile().cost_analysis()
+        if isinstance(cost, list):
+            cost = cost[0]
+        return float(cost.get("flops", 0.0))
+
+
+def sorl_rates(steps: int, warm: int, rounds: int = 6) -> dict[str, dict[str, float]]:
+    """DDPG and SO-DDPG steps/s, measured in alternating rounds so machine load affects both."""
+    loops = {algo: SorlLoop(algo, warm) for algo in ("ddpg", "so-ddpg")}
+    for lp in loops.values():
+        lp.run(warm + 300, timed=False)  # warm-up, first terminations, every compilation
+    for _ in range(rounds):
+        for lp in loops.values():
+            lp.run(steps // rounds)
+    return {algo: {"steps_per_s": lp.steps / lp.seconds, "flops_per_update": lp.flops_per_update()}
+            for algo, lp in loops.items()}
 
 
 def main() -> None:
@@ -108,8 +129,7 @@ def main() -> None:
     print(f"float32 matmul rate: {rate / 1e9:.1f} GFLOP/s")
     res: dict[str, object] = {"machine": platform.processor() or platform.machine(),
                               "cores": threads, "matmul_flops": rate, "steps": ns.steps}
-    for algo in ("ddpg", "so-ddpg"):
-        r = sorl_rate(algo, ns.steps, ns.warmup)
+    for algo, r in sorl_rates(ns.steps, ns.warmup).items():
         limit = rate / r["flops_per_update"] if r["flops_per_update"] else float("nan")
         r["compute_limit_updates_per_s"] = limit
         r["fraction_of_limit"] = r["steps_per_s"] / limit
