@@ -9,8 +9,8 @@ REPO=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 "$REPO/scripts/setup.sh" --no-torcs
 SORL="$REPO/.venv/bin/sorl"
 if "$REPO/scripts/install-torcs.sh" && "$SORL" torcs check >/dev/null 2>&1; then
-  exec "$SORL" train --config "$REPO/experiments/main-torcs.toml" "$@"
+  exec "$SORL" train --config "$REPO/configs/main-torcs.toml" "$@"
 fi
 echo "train-main: TORCS is not available here (see the messages above); falling back to" \
      "the MuJoCo task InvertedPendulum-v5" >&2
-exec "$SORL" train --config "$REPO/experiments/main-mujoco.toml" "$@"
+exec "$SORL" train --config "$REPO/configs/main-mujoco.toml" "$@"

@@ -28,7 +28,7 @@ def test_so_ddpg_trains_on_real_torcs(tmp_path):
         [
             "train",
             "--config",
-            "experiments/main-torcs.toml",
+            "configs/main-torcs.toml",
             "--episodes",
             "6",
             "--env-kwargs",
