@@ -426,7 +426,7 @@ def write_report(results: Path, reps: int | None = None) -> Path:
                                                  for v in vs.values()) + ".", ""]
         lines += variant_table(vs, reps)
         lines.append("")
-        det = [d for gn, _c, _v, ds in verdicts if gn == gname for d in ds]
+        det = list(dict.fromkeys(d for gn, _c, _v, ds in verdicts if gn == gname for d in ds))
         if det:
             lines += [f"- {d}" for d in det] + [""]
         for fig in (fig_curves(gname, vs, figs), fig_convergence(gname, vs, figs)):

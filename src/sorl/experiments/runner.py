@@ -21,6 +21,7 @@ import platform
 import shlex
 import socket
 import subprocess
+import sys
 import time
 import uuid
 from collections.abc import Callable
@@ -472,6 +473,11 @@ class _View:
     def log(self, msg: str) -> None:
         if self._p is not None:
             self._p.console.print(f"[dim]{time.strftime('%H:%M:%S')}[/] {msg}")
+        else:  # no live view (not a terminal, or --no-progress): plain lines
+            import re
+
+            plain = re.sub(r"\[/?[a-z ]*\]", "", msg)
+            print(f"{time.strftime('%H:%M:%S')} {plain}", file=sys.stderr, flush=True)
 
     def close(self) -> None:
         if self._p is not None:

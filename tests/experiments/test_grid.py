@@ -1,0 +1,122 @@
+"""Grid files: the named grids load under both presets; bad fields get one-line errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from sorl.cli import main
+from sorl.experiments.grid import GridError, load_grid, load_grids
+from tests.experiments.conftest import MINI
+
+
+@pytest.mark.parametrize("preset", ["quick", "paper"])
+def test_named_grids_load(preset: str) -> None:
+    fig5, fig6 = load_grids("all", preset)
+    assert [v.name for v in fig5.variants] == ["ddpg-a", "so-ddpg-a", "ddpg-b", "so-ddpg-b"]
+    assert {v.label for v in fig6.variants} == {None, "gaussian", "step", "ramp"}
+    assert fig5.env_kwargs["track"] == "road/g-track-1"
+    assert fig5.seeds == (2 if preset == "quick" else 5)
+    if preset == "paper":
+        assert fig5.episodes == 2000 and fig5.max_steps() == 3000
+    # fig6's DDPG and gaussian runs are fig5's reward-A runs: trained once
+    ids5 = {r.run_id for r in fig5.runs()}
+    shared = [r for r in fig6.runs() if r.run_id in ids5]
+    assert len(shared) == 2 * fig5.seeds
+    for r in fig5.runs():
+        assert r.config["stop_return"] == fig5.target[r.config["env_kwargs"]["reward"]]
+
+
+def test_seeds_override_and_plan_hash() -> None:
+    g2 = load_grid(str(MINI), "quick", seeds=3)
+    assert len(g2.runs()) == 6
+    assert g2.plan_hash() == load_grid(str(MINI), "quick").plan_hash()  # seeds not in it
+
+
+BASE = MINI.read_text()
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda s: s.replace("episodes = 6", "episodez = 6"), "unknown field 'episodez'"),
+        (lambda s: s.replace("episodes = 6", "episodes = -1"), "episodes must be >= 1"),
+        (lambda s: s.replace("episodes = 6", 'episodes = "six"'), "episodes must be int"),
+        (lambda s: s.replace('algo = "so-ddpg"', 'algo = "so-dqn"'), "unknown algorithm"),
+        (lambda s: s.replace("actor_lr", "x").replace("batch_size = 16\n\n[settings.surv",
+                                                        "batch_size = 0\n\n[settings.surv"),
+         "batch_size must be > 0"),
+        (lambda s: s.replace("[settings]\n", "[settings]\nseed = 3\n"),
+         "settings.seed is set by the grid itself"),
+        (lambda s: s.replace("target = 40.0", 'target = "high"'), "target must be"),
+        (lambda s: s.replace("target = 40.0", "target = { paper-a = 1.0 }"),
+         "target has no 'default' entry"),
+        (lambda s: s.replace('name = "so-ddpg"\n', 'name = "ddpg"\n'), "used twice"),
+        (lambda s: s.replace('pairs = [["so-ddpg", "ddpg"]]', 'pairs = [["so", "ddpg"]]'),
+         "unknown variant 'so'"),
+        (lambda s: s.replace("[preset.quick]", "[preset.quick]\nvariant = []"),
+         "unknown field 'variant'"),
+        (lambda s: s.replace("[settings.survival]", "[settings.survival]\nlabl = 'step'"),
+         "unknown setting"),
+        (lambda s: s + "\n[oops", "not valid TOML"),
+    ],
+)
+def test_bad_grid_fields(tmp_path: Path, edit, message: str) -> None:  # type: ignore[no-untyped-def]
+    p = tmp_path / "g.toml"
+    p.write_text(edit(BASE))
+    with pytest.raises(GridError, match=message.replace("(", r"\(").replace("[", r"\[")) as e:
+        load_grid(str(p), "quick")
+    assert "\n" not in str(e.value)
+
+
+def test_unknown_preset_and_grid(tmp_path: Path) -> None:
+    with pytest.raises(GridError, match="unknown preset 'huge'"):
+        load_grid(str(MINI), "huge")
+    with pytest.raises(GridError, match="unknown grid 'fig7'"):
+        load_grid("fig7")
+
+
+def test_cli_bad_input_is_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    assert main(["reproduce", "fig7", "--results", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "unknown grid 'fig7'" in err
+    bad = tmp_path / "bad.toml"
+    bad.write_text(BASE.replace("eval_every = 2", "eval_every = 0"))
+    assert main(["reproduce", str(bad), "--results", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "eval_every must be >= 1" in err
+    assert main(["reproduce", "fig5", "--preset", "huge"]) == 2
+    assert "unknown preset" in capsys.readouterr().err
+    assert main(["report", str(tmp_path / "nothing")]) == 2
+    assert "no manifest.json" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+
+
+def test_results_dir_of_another_grid_or_preset_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    res = tmp_path / "res"
+    res.mkdir()
+    manifest = {"version": 1, "token": "t", "preset": "quick", "invocations": [],
+                "grids": {"other": {"plan_hash": "x", "variants": {}}}}
+    (res / "manifest.json").write_text(json.dumps(manifest))
+    before = (res / "manifest.json").read_bytes()
+    assert main(["reproduce", str(MINI), "--preset", "quick", "--results", str(res)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "holds grid(s) other, not mini" in err
+    assert main(["reproduce", str(MINI), "--preset", "paper", "--results", str(res)]) == 2
+    assert "holds preset 'quick'" in capsys.readouterr().err
+    manifest["grids"] = {"mini": {"plan_hash": "x", "variants": {}}}
+    (res / "manifest.json").write_text(json.dumps(manifest))
+    before = (res / "manifest.json").read_bytes()
+    assert main(["reproduce", str(MINI), "--preset", "quick", "--results", str(res)]) == 2
+    assert "another definition of grid mini" in capsys.readouterr().err
+    assert (res / "manifest.json").read_bytes() == before
+    assert sorted(p.name for p in res.iterdir()) == ["manifest.json"]
+    stranger = tmp_path / "stranger"
+    stranger.mkdir()
+    (stranger / "notes.txt").write_text("mine")
+    assert main(["reproduce", str(MINI), "--preset", "quick", "--results", str(stranger)]) == 2
+    assert "not a sorl results directory" in capsys.readouterr().err
