@@ -47,4 +47,4 @@ def test_quick_preset_on_real_torcs(tmp_path: Path) -> None:
               "track-map"):
         p = res / "figures" / f"{f}.png"
         assert p.exists() and p.stat().st_size > 10_000, f
-    assert "road/g-track-1" not in text or "outline unavailable" not in text
+    assert "outline unavailable" not in text  # TORCS's own track data drew the map

@@ -68,7 +68,7 @@ def _grid_entry(g: Grid) -> dict[str, Any]:
     runs = g.runs()
     return {
         "title": g.title,
-        "file": str(g.path),
+        "file": _rel(g.path),
         "file_sha256": g.file_sha256,
         "plan_hash": g.plan_hash(),
         "episodes": g.episodes,
@@ -90,6 +90,14 @@ def _grid_entry(g: Grid) -> dict[str, Any]:
             for c in g.claims
         ],
     }
+
+
+def _rel(p: Path) -> str:
+    """``p`` relative to the working directory when under it (portable in a report)."""
+    try:
+        return str(p.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(p)
 
 
 def prepare_results(results: Path, grids: list[Grid], preset: str) -> dict[str, Any]:
