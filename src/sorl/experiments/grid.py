@@ -21,8 +21,14 @@ from typing import Any
 
 from sorl.errors import ConfigError, SorlError
 
-#: Where the named grids live (the repository's ``experiments/``).
+#: Where the named grids live: the source tree's ``experiments/`` (an editable install).
 GRIDS_DIR = Path(__file__).resolve().parents[3] / "experiments"
+
+
+def _grids_dir() -> Path:
+    """``./experiments`` when it holds grid files (a checkout), else the source tree's."""
+    here = Path.cwd() / "experiments"
+    return here if any(here.glob("*.toml")) else GRIDS_DIR
 NAMED = ("fig5", "fig6")
 
 # Top-level keys a grid file (and a preset, except name/variant/claim/preset) may hold.
@@ -240,9 +246,10 @@ def grid_path(name: str) -> Path:
         if not p.exists():
             raise GridError(f"grid file {p} not found; check the path")
         return p
-    p = GRIDS_DIR / f"{name}.toml"
+    d = _grids_dir()
+    p = d / f"{name}.toml"
     if not p.exists():
-        known = sorted(q.stem for q in GRIDS_DIR.glob("*.toml"))
+        known = sorted(q.stem for q in d.glob("*.toml"))
         raise GridError(f"unknown grid {name!r}; choose one of {', '.join(known)}, all, or a "
                         "path to a grid .toml file")
     return p
