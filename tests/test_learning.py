@@ -18,8 +18,11 @@ STOP = {"eval_every": 5, "eval_episodes": 1, "stop_after_evals": 1, "stop_return
 # InvertedPendulum's reward is 1 per step, so the paper's rule d > r never fires: use the
 # threshold gate, and choose among candidate actions the one D rates safest.
 SURVIVAL = {"gate": "threshold", "threshold": 0.5, "avoid": "min-danger", "gate_on": "proposed"}
-# TD3 and SAC with their published settings except a smaller batch, which halves the test time.
+# TD3 and SAC with their published settings except a smaller batch, which halves the test time,
+# and for TD3 tau 1e-3: with its published 5e-3 it first reached 800 here after ~40k steps, with
+# 1e-3 after ~4k (both measured on this task, seed 0).
 SMALLER = {"batch_size": 64}
+TD3 = {"batch_size": 64, "tau": 1e-3}
 # DDPG keeps the paper-era TORCS settings but for tau: 1e-3 takes ~20k steps on this task,
 # 5e-3 about half (both measured here); the TORCS runs use 1e-3.
 
@@ -32,8 +35,8 @@ CASES = {
     # DDPG with the paper-era TORCS settings (300/600 units, batch 32, OU noise).
     "ddpg": ({"ddpg": {"tau": 5e-3}}, 30_000),
     "so-ddpg": ({"ddpg": {"tau": 5e-3}, **SURVIVAL}, 30_000),
-    "td3": ({"td3": SMALLER}, 20_000),
-    "so-td3": ({"td3": SMALLER, **SURVIVAL}, 20_000),
+    "td3": ({"td3": TD3}, 20_000),
+    "so-td3": ({"td3": TD3, **SURVIVAL}, 20_000),
     "sac": ({"sac": SMALLER}, 20_000),
     "so-sac": ({"sac": SMALLER, **SURVIVAL}, 20_000),
 }
