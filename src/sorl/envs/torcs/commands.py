@@ -41,8 +41,32 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--plot", type=Path, metavar="PNG",
                    help="save the driven line over the track map")  # fmt: skip
     d.add_argument("--render", type=Path, metavar="DIR",
-                   help="save screenshots of a real TORCS window (Xvfb)")  # fmt: skip
+                   help="save PNG screenshots of a real TORCS window (Xvfb) into DIR")  # fmt: skip
+    d.add_argument("--render-every", type=int, default=50, metavar="N",
+                   help="with --render: a screenshot every N steps (and the last one)")  # fmt: skip
+    d.add_argument("--render-size", type=_size, default=(640, 480), metavar="WxH",
+                   help="with --render: window size (default 640x480)")  # fmt: skip
+    d.add_argument("--camera", default="behind", type=_camera,
+                   help="with --render: behind (default), close, bonnet, side, top, tv, "
+                        "or TORCS's LIST/INDEX")  # fmt: skip
     return p
+
+
+def _camera(text: str) -> str:
+    from sorl.envs.torcs.render import parse_camera
+
+    try:
+        parse_camera(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def _size(text: str) -> tuple[int, int]:
+    w, sep, h = text.lower().partition("x")
+    if not (sep and w.isdigit() and h.isdigit()) or not (160 <= int(w) <= 4096 >= int(h) >= 120):
+        raise argparse.ArgumentTypeError(f"expected WxH (e.g. 800x600), not {text!r}")
+    return int(w), int(h)
 
 
 def main(argv: list[str]) -> int:
@@ -166,6 +190,8 @@ def _drive(args: argparse.Namespace) -> int:
         raise _UsageError(str(exc)) from None
     policy = _policy(args.policy, args.target_kmh, args.action_mode)
     if args.render is not None:
+        if args.render_every < 1:
+            raise _UsageError("--render-every must be positive")
         from sorl.envs.torcs.render import drive_rendered
 
         return drive_rendered(track, policy, args)

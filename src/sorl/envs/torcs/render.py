@@ -1,20 +1,536 @@
-"""``sorl torcs drive --render DIR``: screenshots of a real TORCS window under Xvfb."""
+"""``sorl torcs drive --render DIR``: screenshots of a real TORCS window under Xvfb.
+
+``torcs-bin -r`` races have no window, so a rendered drive runs TORCS in its normal (menu) mode:
+
+1. ``Xvfb`` on a free display (``-displayfd``), screen = the TORCS window (640x480 by default);
+2. a private ``-l`` directory: the overlay's ``local`` plus ``config/screen.xml`` (window size),
+   ``config/graph.xml`` (camera), ``config/sound.xml`` (sound off) and ``config/raceman/*.xml``
+   whose ``quickrace.xml`` is sorl's one-driver race (sorlbridge, idx 0, the requested track)
+   in ``normal`` display mode;
+3. ``torcs-bin`` without ``-r`` on that display (Mesa's software GL), and synthetic Return key
+   presses (``xdotool``) through splash → main menu → *Race* → the first race (ours) →
+   *New Race*; each press waits for the previous screen to be drawn and stable;
+4. the robot then waits for an SCR client as in every race: the env connects to it as an
+   external server (``TorcsLaneKeepingEnv(server=...)``) and drives, and the X screen is grabbed
+   (Pillow's ``ImageGrab`` over XCB) every N steps.
+
+The race runs at TORCS's real-time pace (≈ 45 steps/s). Every process is started in its own
+process group under ``setpriv --pdeathsig KILL`` and killed on exit (also at interpreter exit).
+"""
 
 from __future__ import annotations
 
 import argparse
+import atexit
+import contextlib
+import glob
+import os
+import re
+import select
+import shutil
+import signal
+import subprocess
 import sys
+import tempfile
+import threading
+import time
+import weakref
+from pathlib import Path
 from typing import Any
 
-__all__ = ["drive_rendered"]
+import numpy as np
+
+__all__ = [
+    "CAMERAS",
+    "INSTALL_RENDER_HINT",
+    "RenderError",
+    "WindowedTorcs",
+    "XServer",
+    "drive_rendered",
+    "live_pids",
+    "parse_camera",
+    "prepare_local",
+    "render_problems",
+]
+
+INSTALL_RENDER_HINT = "run scripts/install-render.sh (installs xvfb, xdotool, libgl1-mesa-dri)"
+
+#: Named TORCS cameras as (camera list, camera in the list); the lists are TORCS's F1..F11 keys
+#: (0..10). Checked on screenshots: "behind" is a chase view with the road ahead, "close" a near
+#: chase view, "bonnet" the view over the bonnet, "side" beside the car, "top" from above, "tv"
+#: the trackside TV cameras. ``"LIST/INDEX"`` (e.g. ``"0/2"``) names any other.
+CAMERAS = {
+    "behind": (1, 0), "close": (1, 2), "bonnet": (0, 2), "side": (2, 0), "top": (3, 0),
+    "tv": (9, 0),
+}  # fmt: skip
 
 
-def drive_rendered(track: Any, policy: Any, args: argparse.Namespace) -> int:
-    """Not available yet: TORCS starts a race with a window only through its menus."""
-    print(
-        "sorl torcs: error: --render is not available: torcs-bin -r runs results-only races "
-        "without a window, and a windowed race needs TORCS's menus (use --plot PNG for a map "
-        "of the driven line)",
-        file=sys.stderr,
+def parse_camera(spec: str) -> tuple[int, int]:
+    """``(list, index)`` of a :data:`CAMERAS` name or ``"LIST/INDEX"``; ValueError otherwise."""
+    if spec in CAMERAS:
+        return CAMERAS[spec]
+    m = re.fullmatch(r"(\d{1,2})/(\d{1,2})", spec)
+    if not m or int(m[1]) > 10:
+        raise ValueError(f"camera must be one of {', '.join(CAMERAS)} or LIST/INDEX (LIST 0-10), "
+                         f"not {spec!r}")  # fmt: skip
+    return int(m[1]), int(m[2])
+
+
+class RenderError(RuntimeError):
+    """The windowed TORCS could not be started or driven to a race."""
+
+
+def render_problems() -> list[str]:
+    """What is missing for ``--render``, as human lines (empty: all present)."""
+    out = []
+    if not shutil.which("Xvfb"):
+        out.append("Xvfb not found (Debian package xvfb)")
+    if not shutil.which("xdotool"):
+        out.append("xdotool not found (Debian package xdotool)")
+    if not glob.glob("/usr/lib/*/dri/swrast_dri.so") + glob.glob("/usr/lib/dri/swrast_dri.so"):
+        out.append("Mesa's software GL driver swrast_dri.so not found "
+                   "(Debian package libgl1-mesa-dri)")  # fmt: skip
+    try:
+        from PIL import features
+
+        if not features.check("xcb"):
+            out.append("Pillow was built without XCB (ImageGrab cannot read an X display)")
+    except ImportError:
+        out.append("Pillow not installed (pip install pillow)")
+    return out
+
+
+# -- processes --------------------------------------------------------------------------------
+_SETPRIV = shutil.which("setpriv")
+_live: dict[int, subprocess.Popen[bytes]] = {}
+_live_lock = threading.Lock()
+
+
+def live_pids() -> list[int]:
+    """PIDs of Xvfb/torcs-bin processes started by this module and still running."""
+    with _live_lock:
+        return [pid for pid, p in _live.items() if p.poll() is None]
+
+
+def _spawn(cmd: list[str], **kw: Any) -> subprocess.Popen[bytes]:
+    """Start ``cmd`` in its own process group, killed by the kernel if we die."""
+    if _SETPRIV:
+        cmd = [_SETPRIV, "--pdeathsig", "KILL", "--", *cmd]
+    proc = subprocess.Popen(
+        cmd, stdin=subprocess.DEVNULL, process_group=0, close_fds=True, **kw
+    )  # fmt: skip
+    with _live_lock:
+        _live[proc.pid] = proc
+    return proc
+
+
+def _kill(proc: subprocess.Popen[bytes], grace: float = 0.0) -> None:
+    """Stop ``proc`` and its group (SIGTERM, then SIGKILL after ``grace`` s) and reap it."""
+    if proc.poll() is None:
+        sigs = ([signal.SIGTERM] if grace > 0 else []) + [signal.SIGKILL]
+        for sig in sigs:
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(proc.pid, sig)
+            try:
+                proc.wait(timeout=grace if sig == signal.SIGTERM else 5)
+                break
+            except subprocess.TimeoutExpired:
+                continue
+    with _live_lock:
+        _live.pop(proc.pid, None)
+
+
+@atexit.register
+def _kill_all() -> None:
+    with _live_lock:
+        procs = list(_live.values())
+    for p in procs:
+        _kill(p)
+
+
+# -- X server ---------------------------------------------------------------------------------
+class XServer:
+    """An ``Xvfb`` on a free display number; :meth:`grab` returns the screen as a PIL image."""
+
+    def __init__(self, width: int = 640, height: int = 480, timeout: float = 10.0) -> None:
+        if not shutil.which("Xvfb"):
+            raise RenderError(f"Xvfb not found; {INSTALL_RENDER_HINT}")
+        self.size = (width, height)
+        rfd, wfd = os.pipe()
+        self._log = tempfile.TemporaryFile()  # noqa: SIM115 -- lives as long as the server
+        try:
+            self.proc = _spawn(
+                ["Xvfb", "-displayfd", str(wfd), "-screen", "0", f"{width}x{height}x24",
+                 "-nolisten", "tcp", "-noreset"],
+                pass_fds=(wfd,), stdout=self._log, stderr=subprocess.STDOUT,
+            )  # fmt: skip
+        finally:
+            os.close(wfd)
+        self._finalizer = weakref.finalize(self, _kill, self.proc, 2.0)
+        data = b""
+        deadline = time.monotonic() + timeout
+        try:
+            while not data.endswith(b"\n"):
+                left = deadline - time.monotonic()
+                if left <= 0 or self.proc.poll() is not None:
+                    self._give_up()
+                if select.select([rfd], [], [], min(left, 0.1))[0]:
+                    chunk = os.read(rfd, 64)
+                    if not chunk:  # closed without a display number: Xvfb failed
+                        with contextlib.suppress(subprocess.TimeoutExpired):
+                            self.proc.wait(timeout=1)
+                        self._give_up()
+                    data += chunk
+        finally:
+            os.close(rfd)
+        self.display = f":{int(data)}"
+
+    def _give_up(self) -> None:
+        out = self.output()
+        status = self.proc.poll()
+        self.close()
+        raise RenderError(
+            "Xvfb did not start" + (f" (exit status {status})" if status is not None else "")
+            + (f": {out}" if out else "")
+        )  # fmt: skip
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def output(self) -> str:
+        """The tail of Xvfb's output (empty once closed)."""
+        if self._log.closed:
+            return ""
+        self._log.seek(0)
+        return self._log.read()[-1500:].decode("utf-8", "replace").strip()
+
+    def grab(self) -> Any:
+        """The whole screen (RGB PIL image); one retry if the X connection fails."""
+        from PIL import ImageGrab
+
+        try:
+            return ImageGrab.grab(xdisplay=self.display).convert("RGB")
+        except OSError:
+            time.sleep(0.05)
+            return ImageGrab.grab(xdisplay=self.display).convert("RGB")
+
+    def close(self) -> None:
+        """Stop the server (idempotent)."""
+        self._finalizer()
+        self._log.close()
+
+
+def _small(img: Any) -> np.ndarray:
+    return np.asarray(img.resize((160, 120)), dtype=np.float32)
+
+
+# -- windowed TORCS ---------------------------------------------------------------------------
+def _set_attnum(xml: str, name: str, value: str) -> str:
+    return re.sub(rf'(<attnum name="{name}" val=")[^"]*(")', rf"\g<1>{value}\g<2>", xml, count=1)
+
+
+def prepare_local(
+    install: Any,
+    track: Any,
+    dest: Path,
+    *,
+    size: tuple[int, int] = (640, 480),
+    camera: str = "behind",
+    fuel: bool = False,
+    damage: bool = False,
+) -> Path:
+    """Write the private ``-l`` directory of a windowed quick race on ``track``; returns it."""
+    from sorl.envs.torcs.launcher import race_xml
+
+    local = dest / "local"
+    shutil.copytree(install.local, local, symlinks=True, ignore=shutil.ignore_patterns("results"))
+    (local / "results").mkdir(exist_ok=True)
+    cfg, sys_cfg = local / "config", install.data / "config"
+    (cfg / "raceman").mkdir(parents=True, exist_ok=True)
+    screen = (sys_cfg / "screen.xml").read_text()
+    screen = _set_attnum(_set_attnum(screen, "x", str(size[0])), "y", str(size[1]))
+    screen = re.sub(r'(<attstr name="fullscreen"[^>]*val=")[^"]*"', r'\g<1>no"', screen)
+    (cfg / "screen.xml").write_text(screen)
+    head, cam = parse_camera(camera)
+    graph = (sys_cfg / "graph.xml").read_text()
+    mode = (f'<section name="Display Mode">\n    <section name="0">\n'
+            f'      <attnum name="camera" val="{cam}"/>\n'
+            f'      <attnum name="camera head list" val="{head}"/>\n    </section>')  # fmt: skip
+    graph = graph.replace('<section name="Display Mode">', mode, 1)
+    (cfg / "graph.xml").write_text(graph)
+    sound = (sys_cfg / "sound.xml").read_text()
+    sound = re.sub(r'(<attstr name="(?:state|enable)" val=")[^"]*"', r'\g<1>disabled"', sound)
+    (cfg / "sound.xml").write_text(sound)
+    # TORCS lists the race types of the data dir and opens their local copies (a missing one
+    # crashes the menu), so all are copied; ours replaces the quick race and sorts first.
+    for f in (sys_cfg / "raceman").glob("*.xml"):
+        shutil.copyfile(f, cfg / "raceman" / f.name)
+    race = race_xml(track, fuel=fuel, damage=damage)
+    race = race.replace('val="results only"', 'val="normal"').replace(
+        '<attnum name="priority" val="10"/>', '<attnum name="priority" val="1"/>'
     )
-    return 1
+    (cfg / "raceman" / "quickrace.xml").write_text(race)
+    return local
+
+
+class WindowedTorcs:
+    """``torcs-bin`` in its menu mode on an :class:`XServer`, driven to a race on ``track``.
+
+    After :meth:`start` the sorlbridge robot listens on :attr:`port` like in any race; connect
+    with ``TorcsLaneKeepingEnv(server=f"127.0.0.1:{port}")``.
+    """
+
+    def __init__(
+        self,
+        track: Any,
+        *,
+        size: tuple[int, int] = (640, 480),
+        camera: str = "behind",
+        reply_timeout_ms: int = 10000,
+        max_timeouts: int = 3,
+        menu_timeout: float = 30.0,
+    ) -> None:
+        from sorl.envs.torcs.launcher import find_install, free_port
+
+        self.install = find_install()
+        self.track = track
+        self.size = size
+        self.camera = camera
+        self.reply_timeout_ms = reply_timeout_ms
+        self.max_timeouts = max_timeouts
+        self.menu_timeout = menu_timeout
+        self._tmp = Path(tempfile.mkdtemp(prefix="sorl-torcs-render-"))
+        self._rm = weakref.finalize(self, shutil.rmtree, self._tmp, True)
+        self.port = free_port()
+        self.x: XServer | None = None
+        self.proc: subprocess.Popen[bytes] | None = None
+        self.window: str | None = None
+        self.menu_frames: list[Any] = []  #: a screenshot of each menu screen passed
+
+    @property
+    def workdir(self) -> Path:
+        """The private directory (``local/``, ``torcs.log``); removed by :meth:`close`."""
+        return self._tmp
+
+    # .. processes .............................................................................
+    def start(self) -> None:
+        """Start Xvfb and TORCS and drive the menus to the race (the robot then listens)."""
+        local = prepare_local(self.install, self.track, self._tmp, size=self.size,
+                              camera=self.camera)  # fmt: skip
+        for attempt in range(3):  # another X server may take the display number first
+            try:
+                self.x = XServer(*self.size)
+                break
+            except RenderError:
+                if attempt == 2:
+                    raise
+        env = dict(os.environ)
+        env.update(
+            DISPLAY=self.x.display,
+            LIBGL_ALWAYS_SOFTWARE="1",
+            vblank_mode="0",
+            LD_LIBRARY_PATH=os.pathsep.join(
+                p for p in (str(self.install.lib_dir / "lib"), env.get("LD_LIBRARY_PATH", "")) if p
+            ),
+            SORL_BRIDGE_PORT=str(self.port),
+            SORL_BRIDGE_TIMEOUT_MS=str(int(self.reply_timeout_ms)),
+            SORL_BRIDGE_MAX_TIMEOUTS=str(int(self.max_timeouts)),
+        )
+        env.pop("XAUTHORITY", None)
+        self._log_path = self._tmp / "torcs.log"
+        with open(self._log_path, "wb") as log:
+            self.proc = _spawn(
+                [str(self.install.binary), "-l", str(local), "-L", str(self.install.libs),
+                 "-D", str(self.install.data_arg)],
+                cwd=self.install.data, env=env, stdout=log, stderr=subprocess.STDOUT,
+            )  # fmt: skip
+        self._kill_torcs = weakref.finalize(self, _kill, self.proc)
+        self._menus()
+
+    def output(self, limit: int = 1500) -> str:
+        """The tail of TORCS's stdout+stderr."""
+        try:
+            return self._log_path.read_bytes()[-limit:].decode("utf-8", "replace").strip()
+        except (OSError, AttributeError):
+            return ""
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def close(self) -> None:
+        """Kill TORCS and Xvfb, release the port, remove the temp dir (idempotent)."""
+        from sorl.envs.torcs.launcher import release_port
+
+        if self.proc is not None:
+            self._kill_torcs()
+        if self.x is not None:
+            self.x.close()
+        release_port(self.port)
+        self._rm()
+
+    def __enter__(self) -> WindowedTorcs:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # .. menus .................................................................................
+    def _fail(self, what: str) -> RenderError:
+        code = None if self.proc is None else self.proc.poll()
+        status = "" if code is None else f" (torcs-bin exited with status {code})"
+        out = self.output()
+        return RenderError(f"{what}{status}" + (f"; TORCS said: {out}" if out else ""))
+
+    def _xdotool(self, *args: str) -> str:
+        assert self.x is not None
+        r = subprocess.run(
+            ["xdotool", *args], env={**os.environ, "DISPLAY": self.x.display},
+            capture_output=True, timeout=10, check=False,
+        )  # fmt: skip
+        return r.stdout.decode().strip()
+
+    def _wait_screen(self, previous: np.ndarray | None, deadline: float, what: str) -> np.ndarray:
+        """Wait until the screen shows something new (not black, not ``previous``) and has
+        stopped changing; returns it (small)."""
+        assert self.x is not None
+        last = None
+        while True:
+            if not self.alive():
+                raise self._fail(f"TORCS died while waiting for {what}")
+            if time.monotonic() > deadline:
+                raise self._fail(f"timed out waiting for {what}")
+            img = self.x.grab()
+            cur = _small(img)
+            new = cur.std() > 8.0 and (previous is None or np.abs(cur - previous).mean() > 6.0)
+            if new and last is not None and np.abs(cur - last).mean() < 0.5:
+                self.menu_frames.append(img)
+                return cur
+            last = cur if new else None
+            time.sleep(0.15)
+
+    def _menus(self) -> None:
+        deadline = time.monotonic() + self.menu_timeout
+        while not (win := self._xdotool("search", "--name", "torcs-bin")):
+            if not self.alive():
+                raise self._fail("TORCS exited before opening its window")
+            if time.monotonic() > deadline:
+                raise self._fail("timed out waiting for the TORCS window")
+            time.sleep(0.1)
+        self.window = win.split()[-1]
+        # splash -> main menu (Race) -> race types (ours first) -> our race (New Race) -> race.
+        # The splash also leaves by itself after ~7 s: Return is pressed as soon as it is drawn.
+        screen = None
+        for what in ("the splash screen", "the main menu", "the race menu", "our race's menu"):
+            screen = self._wait_screen(screen, deadline, what)
+            self._xdotool("key", "--window", self.window, "Return")
+
+
+class _StartFailed(Exception):
+    pass
+
+
+def _start_race(
+    track: Any, args: argparse.Namespace, size: tuple[int, int], camera: str, out: Path,
+    attempts: int = 2,
+) -> tuple[WindowedTorcs, Any, Any]:
+    """A windowed race with an identified env and its first observation; retried once (a menu
+    step can be missed on a very slow machine). On failure the menu screens seen are saved as
+    ``out/menu_*.png``."""
+    from sorl.envs.torcs.env import TorcsLaneKeepingEnv
+
+    errors = []
+    for attempt in range(attempts):
+        session = WindowedTorcs(track, size=size, camera=camera)
+        env = None
+        try:
+            session.start()
+            env = TorcsLaneKeepingEnv(
+                track.id, reward=args.reward, action_mode=args.action_mode,
+                max_episode_steps=args.max_steps, server=f"127.0.0.1:{session.port}",
+                sim_timeout_s=10.0,
+            )  # fmt: skip
+            # sorlbridge shifts by itself ((autogear 1)), as in a plain `drive`; server= turns
+            # that off because a foreign SCR server could not.
+            env._robot_gear = True
+            obs, _ = env.reset()
+            return session, env, obs
+        except BaseException as exc:
+            if env is not None:
+                env.close()
+            session.close()
+            if not isinstance(exc, (RenderError, RuntimeError, OSError)):
+                raise  # Ctrl-C, bugs
+            errors.append(f"attempt {attempt + 1}: {exc}")
+            if attempt == attempts - 1:
+                for i, img in enumerate(session.menu_frames):
+                    img.save(out / f"menu_{i}.png")
+    raise _StartFailed("; ".join(errors) + f" (menu screens seen: {out}/menu_*.png)")
+
+
+# -- the command ------------------------------------------------------------------------------
+def drive_rendered(track: Any, policy: Any, args: argparse.Namespace) -> int:
+    """Drive one episode in a TORCS window under Xvfb, saving screenshots into ``args.render``."""
+    from sorl.envs.torcs.launcher import TorcsNotInstalled
+
+    if missing := render_problems():
+        print(f"sorl torcs: error: --render needs: {'; '.join(missing)}; {INSTALL_RENDER_HINT}",
+              file=sys.stderr)  # fmt: skip
+        return 1
+    every = int(getattr(args, "render_every", 50))
+    size = tuple(getattr(args, "render_size", (640, 480)))
+    camera = getattr(args, "camera", "behind")
+    out: Path = args.render
+    out.mkdir(parents=True, exist_ok=True)
+    for old in [*out.glob("step_*.png"), *out.glob("menu_*.png")]:  # a previous run's
+        old.unlink()
+    t_start = time.perf_counter()
+    try:
+        session, env, obs = _start_race(track, args, size, camera, out)  # type: ignore[arg-type]
+    except TorcsNotInstalled as exc:
+        print(f"sorl torcs: error: {exc}", file=sys.stderr)
+        return 1
+    except _StartFailed as exc:
+        print(f"sorl torcs: error: --render: {exc}", file=sys.stderr)
+        return 1
+    shots: list[Path] = []
+    try:
+        startup = time.perf_counter() - t_start
+        assert session.x is not None
+        grab = session.x.grab
+
+        def shot(step: int) -> None:
+            p = out / f"step_{step:05d}.png"
+            grab().save(p)
+            shots.append(p)
+
+        shot(0)
+        ret, speeds, steps = 0.0, [], 0
+        t0 = time.perf_counter()
+        while True:
+            obs, r, term, trunc, info = env.step(policy(obs))
+            steps += 1
+            ret += float(r)
+            speeds.append(info["sensors"]["speedX"])
+            if steps % every == 0 or term or trunc:
+                shot(steps)
+            if term or trunc:
+                break
+        wall = time.perf_counter() - t0
+    finally:
+        env.close()
+        session.close()
+    reason = info.get("termination") or info.get("sim_failure") or "time_limit"
+    print(f"track        {track.id} ({track.title}, {track.length:.0f} m)")
+    print(f"policy       {args.policy}" + (f" @ {args.target_kmh:g} km/h"
+                                          if args.policy == "pcontroller" else ""))  # fmt: skip
+    print(f"steps        {steps} / {args.max_steps}")
+    print(f"return       {ret:.1f} ({args.reward})")
+    print(f"distance     {info['distance']:.1f} m")
+    print(f"mean speed   {sum(speeds) / len(speeds):.1f} km/h")
+    print(f"termination  {reason}")
+    print(f"startup      {startup:.1f} s (Xvfb, TORCS menus, race loading, handshake)")
+    print(f"wall         {wall:.2f} s ({steps / wall:.0f} steps/s, TORCS's real-time pace)")
+    print(f"screenshots  {len(shots)} in {out} (every {every} steps, {size[0]}x{size[1]}, "
+          f"camera {camera})")  # fmt: skip
+    return 0
