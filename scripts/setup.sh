@@ -41,4 +41,6 @@ fi
 
 if [ "${1:-}" != "--no-torcs" ]; then
   "$REPO/scripts/install-torcs.sh"
+  # Xvfb, xdotool, Mesa: only `sorl torcs drive --render` and its test need them
+  "$REPO/scripts/install-render.sh"
 fi
