@@ -70,6 +70,7 @@ def test_all_of_and_insensitive() -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.filterwarnings("ignore::FutureWarning")  # arch: RandomState deprecation
 @pytest.mark.skipif(importlib.util.find_spec("rliable") is None, reason="rliable not installed")
 def test_same_intervals_as_rliable() -> None:
     from rliable import library, metrics
