@@ -8,7 +8,6 @@ within ``sim_timeout_s``, killed, and reported as a truncation with ``info["sim_
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import math
 import time
@@ -410,8 +409,11 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
         super().close()
 
     def __del__(self) -> None:  # the launcher's finalizers also cover this
-        with contextlib.suppress(Exception):  # never raise from __del__
+        # plain try: at interpreter exit module globals such as contextlib may already be None
+        try:
             self.close()
+        except Exception:  # noqa: SIM105  (contextlib may be gone at exit)
+            pass
 
 
 class _SimFailure(Exception):
