@@ -410,9 +410,9 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def __del__(self) -> None:  # the launcher's finalizers also cover this
         # plain try: at interpreter exit module globals such as contextlib may already be None
-        try:
+        try:  # noqa: SIM105
             self.close()
-        except Exception:  # noqa: SIM105  (contextlib may be gone at exit)
+        except Exception:
             pass
 
 
