@@ -80,6 +80,30 @@ class SurvivalAgent(Agent):
         update_fn = self.update_fn
         dupdate = self.danger.update
         k_cand, sigma = sc.min_danger_candidates, sc.min_danger_sigma
+        # Only what the configured gate and avoidance read is computed: a step's cost matters.
+        need_prop = sc.gate_on == "proposed"
+        need_prev = not need_prop
+        need_min = sc.avoid == "min-danger" and avoid is None
+
+        def rate(
+            dparams: Any,
+            obs: jax.Array,
+            a: jax.Array,
+            prev_obs: jax.Array,
+            prev_act: jax.Array,
+            kc: jax.Array,
+        ) -> tuple[jax.Array, ...]:
+            """D of the previous pair and of the proposal, and the min-danger candidate."""
+            d_prev = (
+                predict(dparams, prev_obs[None], prev_act[None])[0] if need_prev else jnp.float32(0)
+            )
+            d_prop = predict(dparams, obs[None], a[None])[0] if need_prop else jnp.float32(0)
+            a_min = (
+                avoidance.min_danger(lambda o, c: predict(dparams, o, c), obs, a, kc, k_cand, sigma)
+                if need_min
+                else a
+            )
+            return d_prev, d_prop, a_min
 
         def so_explore(
             params: Any,
@@ -94,12 +118,7 @@ class SurvivalAgent(Agent):
         ) -> tuple[jax.Array, ...]:
             a, key = explore_fn(params, obs, noise, rand_a, use_rand, key)
             key, kc = jax.random.split(key)
-            d_prev = predict(dparams, prev_obs[None], prev_act[None])[0]
-            d_prop = predict(dparams, obs[None], a[None])[0]
-            a_min = avoidance.min_danger(
-                lambda o, c: predict(dparams, o, c), obs, a, kc, k_cand, sigma
-            )
-            return a, d_prev, d_prop, a_min, key
+            return (a, *rate(dparams, obs, a, prev_obs, prev_act, kc), key)
 
         def so_policy(
             params: Any,
@@ -111,12 +130,7 @@ class SurvivalAgent(Agent):
         ) -> tuple[jax.Array, ...]:
             a = self.algo.policy(params, obs[None])[0]
             key, kc = jax.random.split(key)
-            d_prev = predict(dparams, prev_obs[None], prev_act[None])[0]
-            d_prop = predict(dparams, obs[None], a[None])[0]
-            a_min = avoidance.min_danger(
-                lambda o, c: predict(dparams, o, c), obs, a, kc, k_cand, sigma
-            )
-            return a, d_prev, d_prop, a_min, key
+            return (a, *rate(dparams, obs, a, prev_obs, prev_act, kc), key)
 
         def so_update(
             state: Any, batch: dict, key: jax.Array, ds: Any, dbatch: dict
