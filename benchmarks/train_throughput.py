@@ -42,24 +42,6 @@ print(json.dumps({"steps_per_s": steps / dt, "torch": torch.__version__}))
 """
 
 
-def matmul_rate(n: int = 1024, reps: int = 30) -> float:
-    """Sustained float32 matrix-multiply rate of this machine through XLA, FLOP/s."""
-    import jax
-    import jax.numpy as jnp
-
-    a = jnp.ones((n, n), jnp.float32)
-    f = jax.jit(lambda x: x @ x)
-    f(a).block_until_ready()
-    best = float("inf")
-    for _ in range(3):
-        t = time.perf_counter()
-        for _ in range(reps):
-            y = f(a)
-        y.block_until_ready()
-        best = min(best, (time.perf_counter() - t) / reps)
-    return 2 * n**3 / best
-
-
 class SorlLoop:
     """One agent and its environment, stepped as the trainer does (act, step, observe, update)."""
 
@@ -124,8 +106,10 @@ def main() -> None:
                    help="python with stable-baselines3 (default: this one, if it has it)")
     p.add_argument("--out", default="benchmarks/out/train_throughput.json")
     ns = p.parse_args()
+    from sorl.experiments.speed import matmul_rate
+
     threads = os.cpu_count() or 1
-    rate = matmul_rate()
+    rate = matmul_rate(reps=30)
     print(f"float32 matmul rate: {rate / 1e9:.1f} GFLOP/s")
     res: dict[str, object] = {"machine": platform.processor() or platform.machine(),
                               "cores": threads, "matmul_flops": rate, "steps": ns.steps}
