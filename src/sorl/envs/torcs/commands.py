@@ -179,6 +179,21 @@ def _policy(spec: str, target_kmh: float, action_mode: str) -> Any:
     return lambda obs: agent.act(obs, deterministic=True)
 
 
+def print_drive_summary(track: Any, args: argparse.Namespace, steps: int, ret: float,
+                        info: dict[str, Any], speeds: list[float]) -> str:
+    """Print the common lines of a drive's summary; returns the termination reason."""
+    reason = info.get("termination") or info.get("sim_failure") or "time_limit"
+    print(f"track        {track.id} ({track.title}, {track.length:.0f} m)")
+    print(f"policy       {args.policy}" + (f" @ {args.target_kmh:g} km/h"
+                                          if args.policy == "pcontroller" else ""))  # fmt: skip
+    print(f"steps        {steps} / {args.max_steps}")
+    print(f"return       {ret:.1f} ({args.reward})")
+    print(f"distance     {info['distance']:.1f} m")
+    print(f"mean speed   {sum(speeds) / len(speeds):.1f} km/h")
+    print(f"termination  {reason}")
+    return reason
+
+
 def _drive(args: argparse.Namespace) -> int:
     from sorl.envs.torcs.tracks import resolve_track
 
@@ -225,15 +240,7 @@ def _drive(args: argparse.Namespace) -> int:
         wall = time.perf_counter() - t0
     finally:
         env.close()
-    reason = info.get("termination") or info.get("sim_failure") or "time_limit"
-    print(f"track        {track.id} ({track.title}, {track.length:.0f} m)")
-    print(f"policy       {args.policy}" + (f" @ {args.target_kmh:g} km/h"
-                                          if args.policy == "pcontroller" else ""))  # fmt: skip
-    print(f"steps        {steps} / {args.max_steps}")
-    print(f"return       {ret:.1f} ({args.reward})")
-    print(f"distance     {info['distance']:.1f} m")
-    print(f"mean speed   {sum(speeds) / len(speeds):.1f} km/h")
-    print(f"termination  {reason}")
+    reason = print_drive_summary(track, args, steps, ret, info, speeds)
     print(f"wall         {wall:.2f} s ({steps / wall:.0f} steps/s)")
     if args.plot is not None:
         _plot(track, xs, ys, args.plot, f"{args.policy}: {reason} after {steps} steps")

@@ -520,15 +520,9 @@ def drive_rendered(track: Any, policy: Any, args: argparse.Namespace) -> int:
     finally:
         env.close()
         session.close()
-    reason = info.get("termination") or info.get("sim_failure") or "time_limit"
-    print(f"track        {track.id} ({track.title}, {track.length:.0f} m)")
-    print(f"policy       {args.policy}" + (f" @ {args.target_kmh:g} km/h"
-                                          if args.policy == "pcontroller" else ""))  # fmt: skip
-    print(f"steps        {steps} / {args.max_steps}")
-    print(f"return       {ret:.1f} ({args.reward})")
-    print(f"distance     {info['distance']:.1f} m")
-    print(f"mean speed   {sum(speeds) / len(speeds):.1f} km/h")
-    print(f"termination  {reason}")
+    from sorl.envs.torcs.commands import print_drive_summary
+
+    print_drive_summary(track, args, steps, ret, info, speeds)
     print(f"startup      {startup:.1f} s (Xvfb, TORCS menus, race loading, handshake)")
     print(f"wall         {wall:.2f} s ({steps / wall:.0f} steps/s, TORCS's real-time pace)")
     print(f"screenshots  {len(shots)} in {out} (every {every} steps, {size[0]}x{size[1]}, "
