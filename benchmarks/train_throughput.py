@@ -79,11 +79,9 @@ class SorlLoop:
             self.steps += n
 
     def flops_per_update(self) -> float:
-        a = self.agent
-        cost = a._update.lower(a.state, a._sample(), a.key).compile().cost_analysis()
-        if isinstance(cost, list):
-            cost = cost[0]
-        return float(cost.get("flops", 0.0))
+        from sorl.experiments.speed import flops_per_update
+
+        return flops_per_update(self.agent)
 
 
 def sorl_rates(steps: int, warm: int, rounds: int = 6) -> dict[str, dict[str, float]]:
@@ -106,21 +104,28 @@ def main() -> None:
                    help="python with stable-baselines3 (default: this one, if it has it)")
     p.add_argument("--out", default="benchmarks/out/train_throughput.json")
     ns = p.parse_args()
-    from sorl.experiments.speed import matmul_rate
+    from sorl.experiments.speed import matmul_rate, small_dot_rate
 
     threads = os.cpu_count() or 1
     rate = matmul_rate(reps=30)
-    print(f"float32 matmul rate: {rate / 1e9:.1f} GFLOP/s")
+    # The same products at the update's shapes (batch 32, 300/600 units): the best an update
+    # built from them could do, whatever the rest of it costs.
+    dot_rate = small_dot_rate(32, (300, 600), 5)
+    print(f"float32 matmul rate: {rate / 1e9:.1f} GFLOP/s (1024x1024); at the update's "
+          f"batch-32 shapes {dot_rate / 1e9:.1f} GFLOP/s = {100 * dot_rate / rate:.0f}% of it")
     res: dict[str, object] = {"machine": platform.processor() or platform.machine(),
-                              "cores": threads, "matmul_flops": rate, "steps": ns.steps}
+                              "cores": threads, "matmul_flops": rate, "batch32_dot_flops": dot_rate,
+                              "steps": ns.steps}
     for algo, r in sorl_rates(ns.steps, ns.warmup).items():
         limit = rate / r["flops_per_update"] if r["flops_per_update"] else float("nan")
         r["compute_limit_updates_per_s"] = limit
         r["fraction_of_limit"] = r["steps_per_s"] / limit
+        r["fraction_of_batch32_dot_limit"] = r["steps_per_s"] * r["flops_per_update"] / dot_rate
         res[f"sorl_{algo}"] = r
         print(f"sorl {algo:8s} {r['steps_per_s']:8.1f} steps/s  "
               f"({r['flops_per_update'] / 1e6:.1f} MFLOP/update, limit {limit:.0f}/s, "
-              f"{100 * r['fraction_of_limit']:.0f}% of it)")
+              f"{100 * r['fraction_of_limit']:.0f}% of it; "
+              f"{100 * r['fraction_of_batch32_dot_limit']:.0f}% of the batch-32 dot limit)")
     py = ns.sb3_python or sys.executable
     proc = subprocess.run([py, "-c", SB3_SNIPPET, str(ns.steps), str(ns.warmup), str(threads)],
                           capture_output=True, text=True)

@@ -32,6 +32,36 @@ def matmul_rate(n: int = 1024, reps: int = 20) -> float:
     return 2.0 * n**3 / best
 
 
+def small_dot_rate(batch: int, hidden: tuple[int, ...], in_dim: int, reps: int = 300) -> float:
+    """float32 rate of the hidden-layer matrix multiplies of one network at ``batch`` rows
+    (forward ``batch×k @ k×h`` and the two gradient products), FLOP/s. An update is made of such
+    products, so this is the rate it could reach if nothing else cost time."""
+    import jax
+    import jax.numpy as jnp
+
+    dims = (in_dim, *hidden)
+    flops, f_in = 0.0, []
+    for k, h in zip(dims[:-1], dims[1:], strict=True):
+        x, w, g = jnp.ones((batch, k)), jnp.ones((k, h)), jnp.ones((batch, h))
+        f_in.append((x, w, g))
+        flops += 3 * 2.0 * batch * k * h
+
+    @jax.jit
+    def f(args: list) -> list:
+        # forward, weight gradient, input gradient: the three products of a layer's update
+        return [(x @ w, x.T @ g, g @ w.T) for x, w, g in args]
+
+    jax.block_until_ready(f(f_in))
+    best = float("inf")
+    for _ in range(3):
+        t = time.perf_counter()
+        for _ in range(reps):
+            y = f(f_in)
+        jax.block_until_ready(y)
+        best = min(best, (time.perf_counter() - t) / reps)
+    return flops / best
+
+
 def _flops(lowered: Any) -> float:
     cost = lowered.compile().cost_analysis()
     if isinstance(cost, list):  # older jax: one dict per device

@@ -92,8 +92,9 @@ class SurvivalAgent(Agent):
             prev_obs: jax.Array,
             prev_act: jax.Array,
             kc: jax.Array,
-        ) -> tuple[jax.Array, ...]:
-            """D of the previous pair and of the proposal, and the min-danger candidate."""
+        ) -> jax.Array:
+            """[a, min-danger candidate, D of the previous pair, D of the proposal] in one vector:
+            one device-to-host copy per step instead of four."""
             d_prev = (
                 predict(dparams, prev_obs[None], prev_act[None])[0] if need_prev else jnp.float32(0)
             )
@@ -103,7 +104,7 @@ class SurvivalAgent(Agent):
                 if need_min
                 else a
             )
-            return d_prev, d_prop, a_min
+            return jnp.concatenate([a, a_min, d_prev[None], d_prop[None]])
 
         def so_explore(
             params: Any,
@@ -115,10 +116,10 @@ class SurvivalAgent(Agent):
             rand_a: jax.Array,
             use_rand: jax.Array,
             key: jax.Array,
-        ) -> tuple[jax.Array, ...]:
+        ) -> tuple[jax.Array, jax.Array]:
             a, key = explore_fn(params, obs, noise, rand_a, use_rand, key)
             key, kc = jax.random.split(key)
-            return (a, *rate(dparams, obs, a, prev_obs, prev_act, kc), key)
+            return rate(dparams, obs, a, prev_obs, prev_act, kc), key
 
         def so_policy(
             params: Any,
@@ -127,10 +128,10 @@ class SurvivalAgent(Agent):
             prev_obs: jax.Array,
             prev_act: jax.Array,
             key: jax.Array,
-        ) -> tuple[jax.Array, ...]:
+        ) -> tuple[jax.Array, jax.Array]:
             a = self.algo.policy(params, obs[None])[0]
             key, kc = jax.random.split(key)
-            return (a, *rate(dparams, obs, a, prev_obs, prev_act, kc), key)
+            return rate(dparams, obs, a, prev_obs, prev_act, kc), key
 
         def so_update(
             state: Any, batch: dict, key: jax.Array, ds: Any, dbatch: dict
@@ -148,6 +149,10 @@ class SurvivalAgent(Agent):
     # -- the gate ------------------------------------------------------------------------------
     def gate_ready(self) -> bool:
         return self.terminations >= self.cfg.survival.min_terminations
+
+    def _unpack(self, packed: jax.Array) -> tuple[np.ndarray, np.ndarray, float, float]:
+        v, k = np.asarray(packed), self.act_dim
+        return v[:k], v[k : 2 * k], float(v[2 * k]), float(v[2 * k + 1])
 
     def _avoid(self, a: np.ndarray, a_min: np.ndarray) -> np.ndarray:
         sc = self.cfg.survival
@@ -182,11 +187,11 @@ class SurvivalAgent(Agent):
         obs = np.asarray(obs, np.float32)
         noise, rand_a, warm = self._explore_inputs()
         po, pa = self._prev(self.mem)
-        a, d_prev, d_prop, a_min, self.key = self._so_explore(
+        packed, self.key = self._so_explore(
             self.state.actor, self.dstate.params, obs, po, pa, noise, rand_a, warm, self.key
         )
-        a, a_min = np.asarray(a), np.asarray(a_min)
-        executed, fired, d = self._decide(a, float(d_prev), float(d_prop), a_min, self.mem)
+        a, a_min, d_prev, d_prop = self._unpack(packed)
+        executed, fired, d = self._decide(a, d_prev, d_prop, a_min, self.mem)
         self.mem.obs, self.mem.act = obs, a
         self._proposed = a
         self._ep_fired += fired
@@ -198,11 +203,11 @@ class SurvivalAgent(Agent):
         """Deterministic action through the gate, in environment units; updates ``mem``."""
         obs = np.asarray(obs, np.float32)
         po, pa = self._prev(mem)
-        a, d_prev, d_prop, a_min, self.key = self._so_policy(
+        packed, self.key = self._so_policy(
             self.state.actor, self.dstate.params, obs, po, pa, self.key
         )
-        a, a_min = np.asarray(a), np.asarray(a_min)
-        executed, fired, d = self._decide(a, float(d_prev), float(d_prop), a_min, mem)
+        a, a_min, d_prev, d_prop = self._unpack(packed)
+        executed, fired, d = self._decide(a, d_prev, d_prop, a_min, mem)
         mem.obs, mem.act = obs, a
         return self.to_env(executed), fired, d
 

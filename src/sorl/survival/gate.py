@@ -9,17 +9,18 @@
 
 from __future__ import annotations
 
-import jax.numpy as jnp
+from typing import Any
 
 RULES = ("paper", "threshold", "both")
 
 
-def in_danger(
-    rule: str, d: jnp.ndarray | float, reward: jnp.ndarray | float, threshold: float
-) -> jnp.ndarray:
-    """Truth value of the gate for danger ``d`` and previous reward ``reward``."""
-    above_reward = jnp.asarray(d) > jnp.asarray(reward)
-    above_threshold = jnp.asarray(d) > threshold
+def in_danger(rule: str, d: Any, reward: Any, threshold: float) -> Any:
+    """Truth value of the gate for danger ``d`` and previous reward ``reward``: a bool for
+    floats, an elementwise array for NumPy or JAX arrays."""
+    # Plain operators, no jnp.asarray: on the host's per-step floats a JAX dispatch would cost
+    # more than the rest of the survival layer's step.
+    above_reward = d > reward
+    above_threshold = d > threshold
     if rule == "paper":
         return above_reward
     if rule == "threshold":
