@@ -9,11 +9,11 @@ train:
 	scripts/train-main.sh
 
 test: setup
-	.venv/bin/ruff check src tests benchmarks
+	.venv/bin/ruff check .
 	.venv/bin/python -m pytest -q -ra
 
 lint:
-	.venv/bin/ruff check src tests benchmarks
+	.venv/bin/ruff check .
 
 bench: setup
 	.venv/bin/python benchmarks/train_throughput.py

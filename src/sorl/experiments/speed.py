@@ -8,6 +8,7 @@ evaluation, so wall time / bound says how far a run is from being bound by arith
 
 from __future__ import annotations
 
+import itertools
 import time
 from typing import Any
 
@@ -41,7 +42,7 @@ def small_dot_rate(batch: int, hidden: tuple[int, ...], in_dim: int, reps: int =
 
     dims = (in_dim, *hidden)
     flops, f_in = 0.0, []
-    for k, h in zip(dims[:-1], dims[1:], strict=True):
+    for k, h in itertools.pairwise(dims):
         x, w, g = jnp.ones((batch, k)), jnp.ones((k, h)), jnp.ones((batch, h))
         f_in.append((x, w, g))
         flops += 3 * 2.0 * batch * k * h

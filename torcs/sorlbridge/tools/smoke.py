@@ -27,7 +27,6 @@ import random
 import socket
 import subprocess
 import sys
-import tempfile
 import time
 
 TORCS_BIN = "/usr/lib/x86_64-linux-gnu/torcs/torcs-bin"
@@ -205,7 +204,7 @@ def cmd_busy(args) -> None:
     err = p.stderr.read()
     blocker.close()
     print(f"busy: exit {p.returncode} after {dt*1000:.0f} ms, stderr: "
-          f"{[l for l in err.splitlines() if 'sorlbridge' in l]}")
+          f"{[ln for ln in err.splitlines() if 'sorlbridge' in ln]}")
     assert p.returncode != 0 and f"sorlbridge: port {args.port} in use" in err
 
 
@@ -227,7 +226,7 @@ def cmd_fuzz(args) -> None:
     c = Client(args.port)
     c.handshake()
     st = drive(c, 2000, fuzz_port=args.port, fuzz_every=2)
-    reply, dt = finish(c, p, 2000)
+    reply, _dt = finish(c, p, 2000)
     err = p.stderr.read()
     print(f"fuzz: {n} random datagrams before the handshake, ~2000 during 2000 steps; drove "
           f"{st['steps']} steps, {reply}, exit {p.returncode}")
@@ -258,7 +257,7 @@ def cmd_nohandshake(args) -> None:
     dt = time.perf_counter() - t0
     err = p.stderr.read()
     print(f"nohandshake: timeout {args.timeout_ms} ms: exit {p.returncode} after {dt:.2f} s: "
-          f"{[l for l in err.splitlines() if 'sorlbridge' in l]}")
+          f"{[ln for ln in err.splitlines() if 'sorlbridge' in ln]}")
     assert p.returncode == 0 and "no client identified" in err
 
 
@@ -267,7 +266,7 @@ def cmd_plain(args) -> None:
     p = launch(args.port)
     c = Client(args.port)
     c.handshake()
-    for i in range(300):
+    for _i in range(300):
         o = parse(c.recv())
         s, a, b = controller(o, 40.0)
         c.sock.send(f"(accel {a})(brake {b})(gear 1)(steer {s})(clutch 0)(focus 0)(meta 0)\0"
