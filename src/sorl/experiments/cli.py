@@ -37,6 +37,9 @@ def reproduce_main(argv: list[str]) -> int:
                         "private local instance (local)")
     p.add_argument("--no-progress", action="store_true", help="no live progress view")
     p.add_argument("--no-report", action="store_true", help="do not write the report at the end")
+    p.add_argument("--commit", action="store_true",
+                   help="git-commit each run's results (logs, summary, traces) as it ends, and "
+                        "the report at the end; --results must be inside the repository")
     ns = p.parse_args(argv)
     if ns.workers < 1:
         p.error("--workers must be >= 1")
@@ -53,7 +56,7 @@ def reproduce_main(argv: list[str]) -> int:
 
         res = run_grids(grids, Path(ns.results), ns.preset, workers=ns.workers,
                         ray_address=ns.ray, command=command_line(["reproduce", *argv]),
-                        progress=not ns.no_progress, rate_fn=rate)
+                        progress=not ns.no_progress, rate_fn=rate, commit=ns.commit)
     except SorlError as e:
         return _fail("sorl reproduce", e)
     except KeyboardInterrupt:
@@ -70,6 +73,12 @@ def reproduce_main(argv: list[str]) -> int:
         except SorlError as e:
             return _fail("sorl reproduce", e)
         print(f"sorl reproduce: report in {path}", file=sys.stderr)
+    if ns.commit:
+        from sorl.experiments.runner import commit_paths, result_paths
+
+        err = commit_paths(result_paths(Path(ns.results)), f"results: {Path(ns.results).name}")
+        if err:
+            print(f"sorl reproduce: results not committed: {err}", file=sys.stderr)
     return 1 if res.failed else 0
 
 

@@ -8,6 +8,10 @@ Results directory layout::
 
 A run is complete when its ``summary.json`` exists. Runs are content-addressed
 (:func:`sorl.experiments.grid.run_id`), so grids that share a run train it once.
+
+With ``commit=True`` (``sorl reproduce --commit``) each run's small result files (logs, summary,
+traces; not checkpoints or TensorBoard events) are committed to the git repository that holds
+the results directory as the run ends, so a grid that runs for days keeps what it finished.
 """
 
 from __future__ import annotations
@@ -162,6 +166,69 @@ def machine() -> dict[str, Any]:
         pass
     return {"nproc": os.cpu_count() or 1, "cpu": model, "python": platform.python_version(),
             "host": platform.node()}
+
+
+# -- committing results as runs end --------------------------------------------------------
+#: Run files that are results (small); checkpoints and TensorBoard events stay out of git.
+RESULT_FILES = ("config.toml", "summary.json", "episodes.jsonl", "evals.jsonl", "speed.json",
+                "status.json")
+
+
+def git_toplevel(path: Path) -> Path:
+    """The work tree that holds ``path`` (which need not exist yet), or a :class:`ResultsError`."""
+    where = path.resolve()
+    while not where.is_dir():
+        where = where.parent
+    try:
+        out = subprocess.run(["git", "rev-parse", "--show-toplevel"], cwd=where,
+                             capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError) as e:
+        raise ResultsError(f"--commit needs git ({e}); install git or drop --commit") from None
+    if out.returncode != 0:
+        raise ResultsError(f"--commit: {path} is not inside a git work tree; choose --results "
+                           "inside the repository (e.g. docs/results/NAME) or drop --commit")
+    return Path(out.stdout.strip())
+
+
+def result_paths(results: Path, run_dir: Path | None = None) -> list[Path]:
+    """The files of ``results`` to keep in git: the manifest, the report and its figures, and
+    each run's (or only ``run_dir``'s) :data:`RESULT_FILES` and traces."""
+    paths = [p for p in (results / MANIFEST, results / "report.md") if p.exists()]
+    if run_dir is None:
+        paths += sorted((results / "figures").glob("*.png"))
+        dirs = sorted((results / "runs").glob("*"))
+    else:
+        dirs = [run_dir]
+    for d in dirs:
+        paths += [d / f for f in RESULT_FILES if (d / f).exists()]
+        paths += sorted((d / "traces").glob("*.npz"))
+    return paths
+
+
+def commit_paths(paths: list[Path], message: str) -> str | None:
+    """Commit exactly ``paths`` (forced past .gitignore; other staged changes are left alone).
+    Returns None on success or when nothing changed, else git's one-line complaint."""
+    if not paths:
+        return None
+    top = git_toplevel(paths[0].parent)
+    rel = [str(p.resolve().relative_to(top.resolve())) for p in paths]
+
+    def git(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(["git", *args], cwd=top, capture_output=True, text=True,
+                              timeout=60)
+
+    try:
+        add = git("add", "-f", "--", *rel)
+        if add.returncode != 0:
+            return (add.stderr.strip().splitlines() or ["git add failed"])[-1]
+        if git("diff", "--cached", "--quiet", "--", *rel).returncode == 0:
+            return None  # already committed as they are
+        c = git("commit", "-q", "--only", "-m", message, "--", *rel)
+    except (OSError, subprocess.SubprocessError) as e:
+        return str(e)
+    if c.returncode != 0:
+        return (c.stderr.strip().splitlines() or ["git commit failed"])[-1]
+    return None
 
 
 # -- backends --------------------------------------------------------------------------------
@@ -337,9 +404,12 @@ def run_grids(
     command: str = "",
     progress: bool = True,
     rate_fn: Callable[[], float] | None = None,
+    commit: bool = False,
 ) -> GridResult:
     """Run every run of ``grids`` into ``results`` (see the module docstring)."""
     manifest = prepare_results(results, grids, preset)
+    if commit:
+        git_toplevel(results)  # fail before anything runs
     backend: _Backend = (RayBackend(ray_address, workers) if ray_address
                          else LocalBackend(workers))
     results.mkdir(parents=True, exist_ok=True)
@@ -368,6 +438,16 @@ def run_grids(
             out.skipped += 1
     t0 = time.perf_counter()
     view = _View(states, progress)
+
+    def keep(s: RunState) -> None:
+        if not commit:
+            return
+        write_manifest(results, manifest)
+        err = commit_paths(result_paths(results, s.dir),
+                           f"results: {results.name} run {s.spec.run_id} ({s.state})")
+        if err:  # the files are on disk; only the commit is missing
+            view.log(f"[yellow]not committed[/] {s.spec.run_id}: {err}")
+
     running: dict[Any, RunState] = {}
     queue = [s for s in states if s.state == "pending"]
     token = manifest["token"] if ray_address else None
@@ -398,6 +478,7 @@ def run_grids(
                         out.failed.append(s.spec.run_id)
                         _write_status(s)
                         view.log(f"[red]failed[/] {s.spec.run_id}: {s.errors[-1]}")
+                        keep(s)
                     continue
                 for rel, data in (res.get("files") or {}).items():
                     write_bytes_atomic(s.dir / rel, data)
@@ -407,6 +488,7 @@ def run_grids(
                 sm = res["summary"]
                 view.log(f"done  {s.spec.run_id}: {sm['episodes']} episodes, "
                          f"{sm['stop_reason']}, {sm['wall_s']:.0f} s")
+                keep(s)
             view.update()
     except KeyboardInterrupt:
         # The workers got the same SIGINT: each saves its checkpoint; wait for them.
