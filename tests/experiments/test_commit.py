@@ -3,12 +3,15 @@ checkpoints), other staged work is left alone, and a results directory outside g
 
 from __future__ import annotations
 
+import json
+import os
 import subprocess
 from pathlib import Path
 
 import pytest
 
 from sorl.cli import main
+from sorl.experiments.runner import cpu_slots
 from tests.experiments.conftest import MINI
 
 
@@ -58,6 +61,26 @@ def test_each_run_is_committed_as_it_ends(repo: Path) -> None:
     n = len(log)
     assert main(args) == 0
     assert len(_git(repo, "log", "--format=%s").splitlines()) <= n + 1
+    # another results directory reuses the complete runs (same ids) instead of training them
+    other = repo / "other"
+    assert main([*args[:7], str(other), "--workers", "1", "--no-progress", "--reuse",
+                 str(res), "--no-report"]) == 0
+    inv = json.loads((other / "manifest.json").read_text())["invocations"][-1]
+    assert sorted(inv["runs_reused"]) == run_ids and inv["runs_done"] == 0
+    for rid in run_ids:
+        a, b = res / "runs" / rid, other / "runs" / rid
+        assert (a / "episodes.jsonl").read_bytes() == (b / "episodes.jsonl").read_bytes()
+        assert not (b / "checkpoints").exists()
+
+
+def test_worker_slots_split_the_cores() -> None:
+    cores = sorted(os.sched_getaffinity(0))
+    assert cpu_slots(1) == [None]
+    assert cpu_slots(len(cores) + 1) == [None] * (len(cores) + 1)
+    if len(cores) >= 2:
+        slots = cpu_slots(2)
+        assert sorted(c for s in slots for c in s) == cores  # every core, once
+        assert not set(slots[0]) & set(slots[1])
 
 
 def test_commit_outside_git_is_refused(

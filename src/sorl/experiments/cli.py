@@ -37,6 +37,11 @@ def reproduce_main(argv: list[str]) -> int:
                         "private local instance (local)")
     p.add_argument("--no-progress", action="store_true", help="no live progress view")
     p.add_argument("--no-report", action="store_true", help="do not write the report at the end")
+    p.add_argument("--reuse", action="append", default=[], metavar="DIR",
+                   help="copy complete runs with the same run id from results directory DIR "
+                        "instead of training them (repeatable)")
+    p.add_argument("--no-pin", action="store_true",
+                   help="do not give each local worker its own cores")
     p.add_argument("--commit", action="store_true",
                    help="git-commit each run's results (logs, summary, traces) as it ends, and "
                         "the report at the end; --results must be inside the repository")
@@ -56,7 +61,8 @@ def reproduce_main(argv: list[str]) -> int:
 
         res = run_grids(grids, Path(ns.results), ns.preset, workers=ns.workers,
                         ray_address=ns.ray, command=command_line(["reproduce", *argv]),
-                        progress=not ns.no_progress, rate_fn=rate, commit=ns.commit)
+                        progress=not ns.no_progress, rate_fn=rate, commit=ns.commit,
+                        reuse=tuple(Path(d) for d in ns.reuse), pin=not ns.no_pin)
     except SorlError as e:
         return _fail("sorl reproduce", e)
     except KeyboardInterrupt:

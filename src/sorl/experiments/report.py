@@ -350,9 +350,31 @@ def _claim_variants(c: dict[str, Any]) -> list[str]:
         [c["baseline"]] if c.get("baseline") else [])
 
 
-def speed_rows(variants: dict[str, VariantData], rate: float) -> list[str]:
+def run_bound_s(r: Run, rate: float, concurrent: int) -> float:
+    """The run's lower bound: updates × FLOPs per update ÷ (matmul rate × the machine share it
+    had). The run's own ``speed.json`` gives the rate and share when it has them (runs since
+    they were recorded); otherwise ``rate`` and ``concurrent`` runs sharing the machine."""
     from sorl.experiments.speed import lower_bound_s
 
+    sp = r.speed
+    rate = float(sp.get("matmul_flops") or rate)
+    k = int(sp.get("concurrent_runs") or concurrent)
+    cores, total = sp.get("cores"), sp.get("machine_cores")
+    share = 1.0 / max(k, 1)
+    if cores and total:
+        share = min(share, cores / total)
+    return lower_bound_s(int(r.summary.get("updates", 0)),
+                         float(sp.get("flops_per_update") or "nan"), rate * share)
+
+
+def _below_one(row: str) -> bool:
+    try:
+        return float(row.rstrip(" |").rsplit("|", 1)[-1]) < 1.0
+    except ValueError:
+        return False
+
+
+def speed_rows(variants: dict[str, VariantData], rate: float, concurrent: int) -> list[str]:
     rows = ["| variant | complete runs | updates (sum) | wall s (sum) | MFLOP / update "
             "| lower bound s (sum) | wall / bound |", "|---|---|---|---|---|---|---|"]
     for v in variants.values():
@@ -364,9 +386,7 @@ def speed_rows(variants: dict[str, VariantData], rate: float) -> list[str]:
         fl = [float(r.speed["flops_per_update"]) for r in done
               if r.speed.get("flops_per_update")]
         flops = float(np.mean(fl)) if fl else float("nan")
-        bound = sum(lower_bound_s(int(r.summary.get("updates", 0)),
-                                  float(r.speed.get("flops_per_update") or "nan"), rate)
-                    for r in done)
+        bound = sum(run_bound_s(r, rate, concurrent) for r in done)
         ratio = wall / bound if bound > 0 else float("nan")
         rows.append(f"| {v.name} | {len(done)} | {ups} | {wall:.0f} | {_f(flops / 1e6, 3)} "
                     f"| {_g(bound)} | {_g(ratio)} |")
@@ -452,19 +472,32 @@ def write_report(results: Path, reps: int | None = None) -> Path:
                   "right: latest.", "", f"![track map](figures/{p.name})", ""]
     if note:
         lines += [note, ""]
-    rate = float(invs[-1].get("matmul_flops") or "nan") if invs else float("nan")
+    # The best rate any invocation measured: a rate measured on a busy machine is too low and
+    # would flatter every ratio below.
+    rates = [float(i["matmul_flops"]) for i in invs if i.get("matmul_flops")]
+    rate = max(rates) if rates else float("nan")
+    concurrent = int(invs[-1].get("workers") or 1) if invs else 1
     lines += ["## Speed", "",
-              f"Lower bound = updates × FLOPs per update (XLA cost analysis) ÷ the matmul rate "
-              f"measured at the start of the last invocation ({_f(rate / 1e9, 1)} GFLOP/s, "
-              "float32). Runs ran concurrently on the machine's cores, so per-run wall time "
-              "includes sharing; the bound ignores acting, the simulator and evaluations.", ""]
+              "Lower bound of a run = its updates × FLOPs per update (XLA cost analysis) ÷ (the "
+              "float32 1024×1024 matmul rate × the share of the machine the run had: 1 / the "
+              "runs training at once, or its pinned cores / all cores). Rates measured at the "
+              f"start of each invocation: {', '.join(_f(x / 1e9, 1) for x in rates) or 'none'} "
+              "GFLOP/s; runs that did not record theirs use the highest. The bound ignores "
+              "acting, the simulator and evaluations, and the update's own batch-32 products "
+              "run at about half the 1024×1024 rate on this machine "
+              "(`benchmarks/train_throughput.py` prints both), so wall / bound cannot reach 1.",
+              ""]
     seen: set[str] = set()
     for gname, vs in grids.items():
         uniq = {k: v for k, v in vs.items() if k not in seen}
         seen |= set(vs)
-        rows = speed_rows(uniq, rate)
+        rows = speed_rows(uniq, rate, concurrent)
         if len(rows) > 2:
             lines += [f"{gname}:", "", *rows, ""]
+            if any(_below_one(r) for r in rows[2:]):
+                lines += ["**A wall / bound below 1 is impossible**: the matmul rate was "
+                          "measured while the machine was busy (too low). Treat these ratios "
+                          "as unknown.", ""]
     bad = {r.run_id: r for vs in grids.values() for v in vs.values() for r in v.runs
            if r.state != "done"}
     lines += ["## Runs not in the statistics", ""]

@@ -380,6 +380,7 @@ class GridResult:
     done: int = 0
     skipped: int = 0
     failed: list[str] = field(default_factory=list)
+    reused: list[str] = field(default_factory=list)
     wall_s: float = 0.0
     interrupted: bool = False
 
@@ -405,9 +406,20 @@ def run_grids(
     progress: bool = True,
     rate_fn: Callable[[], float] | None = None,
     commit: bool = False,
+    reuse: tuple[Path, ...] = (),
+    pin: bool = True,
 ) -> GridResult:
-    """Run every run of ``grids`` into ``results`` (see the module docstring)."""
+    """Run every run of ``grids`` into ``results`` (see the module docstring).
+
+    ``reuse``: other results directories whose complete runs with the same run id (the same
+    configuration, see :func:`sorl.experiments.grid.run_id`) are copied instead of trained.
+    ``pin``: give each local worker its own cores (see :func:`cpu_slots`).
+    """
     manifest = prepare_results(results, grids, preset)
+    for d in reuse:
+        if read_manifest(d) is None:
+            raise ResultsError(f"--reuse {d}: not a results directory (no {MANIFEST}); check "
+                               "the path")
     if commit:
         git_toplevel(results)  # fail before anything runs
     backend: _Backend = (RayBackend(ray_address, workers) if ray_address
@@ -433,6 +445,8 @@ def run_grids(
               for r in unique_runs(grids)]
     out = GridResult()
     for s in states:
+        if not (s.dir / "summary.json").exists() and _copy_from(reuse, s):
+            out.reused.append(s.spec.run_id)
         if (s.dir / "summary.json").exists():
             s.state = "skipped"
             out.skipped += 1
@@ -451,6 +465,14 @@ def run_grids(
     running: dict[Any, RunState] = {}
     queue = [s for s in states if s.state == "pending"]
     token = manifest["token"] if ray_address else None
+    slots = cpu_slots(workers) if (pin and not ray_address) else [None] * workers
+    free = list(range(workers))
+    slot_of: dict[Any, int] = {}
+    for rid in out.reused:
+        view.log(f"reused {rid}")
+    for s in states:
+        if s.spec.run_id in out.reused:
+            keep(s)
     try:
         while queue or running:
             while queue and len(running) < workers:
@@ -458,13 +480,18 @@ def run_grids(
                 s.attempts += 1
                 s.state = "running"
                 s.dir.mkdir(parents=True, exist_ok=True)
+                slot = free.pop(0)
                 task = {"run_dir": str(s.dir), "config": s.spec.config,
-                        "results": str(results), "token": token}
-                running[backend.submit(task)] = s
+                        "results": str(results), "token": token, "cpus": slots[slot],
+                        "workers": workers, "matmul_flops": rate}
+                h = backend.submit(task)
+                running[h], slot_of[h] = s, slot
                 view.log(f"start {s.spec.run_id}" + (f" (attempt {s.attempts})"
                                                        if s.attempts > 1 else ""))
             for h in backend.wait(list(running), timeout=1.0):
                 s = running.pop(h)
+                free.append(slot_of.pop(h))
+                free.sort()
                 try:
                     res = backend.result(h)
                 except Exception as e:
@@ -499,9 +526,40 @@ def run_grids(
         view.close()
         out.wall_s = time.perf_counter() - t0
         inv.update(wall_s=round(out.wall_s, 1), finished=not out.interrupted,
-                   runs_done=out.done, runs_skipped=out.skipped, runs_failed=out.failed)
+                   runs_done=out.done, runs_skipped=out.skipped, runs_failed=out.failed,
+                   runs_reused=out.reused)
         write_manifest(results, manifest)
     return out
+
+
+def cpu_slots(workers: int) -> list[list[int] | None]:
+    """The cores of each of ``workers`` local worker slots: this process's cores split evenly
+    (worker i gets every workers-th core from i), so that runs do not contend for cores — XLA
+    sizes its thread pool to the cores it may use. No pinning (None) when there are more workers
+    than cores, or for a single worker."""
+    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    if workers < 2 or workers > len(cores):
+        return [None] * workers
+    return [cores[i::workers] for i in range(workers)]
+
+
+def _copy_from(reuse: tuple[Path, ...], s: RunState) -> bool:
+    """Copy a complete run with ``s``'s id from a ``reuse`` directory (its result files and
+    traces, not checkpoints); True if one was found."""
+    for d in reuse:
+        src = d / "runs" / s.spec.run_id
+        if not (src / "summary.json").exists():
+            continue
+        s.dir.mkdir(parents=True, exist_ok=True)
+        for f in RESULT_FILES:
+            if f != "summary.json" and (src / f).exists():
+                write_bytes_atomic(s.dir / f, (src / f).read_bytes())
+        for t in sorted((src / "traces").glob("*.npz")):
+            write_bytes_atomic(s.dir / "traces" / t.name, t.read_bytes())
+        # last: a summary marks the run complete, so an interrupted copy is not mistaken for one
+        write_bytes_atomic(s.dir / "summary.json", (src / "summary.json").read_bytes())
+        return True
+    return False
 
 
 def _write_status(s: RunState) -> None:

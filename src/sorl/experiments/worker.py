@@ -8,6 +8,7 @@ module to unpickle :func:`execute_run`.
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import tempfile
 from pathlib import Path
@@ -25,6 +26,9 @@ def execute_run(task: dict[str, Any]) -> dict[str, Any]:
     A run directory that already holds a run is resumed (exactly, from its latest checkpoint;
     from scratch if it was killed before the first one).
     """
+    if task.get("cpus") and hasattr(os, "sched_setaffinity"):
+        # before JAX starts: XLA sizes its thread pool to the cores this process may use
+        os.sched_setaffinity(0, task["cpus"])
     rd = Path(task["run_dir"])
     ship = False
     if task.get("token"):
@@ -34,7 +38,7 @@ def execute_run(task: dict[str, Any]) -> dict[str, Any]:
         ship = not (m.exists() and task["token"] in m.read_text())
     work = Path(tempfile.mkdtemp(prefix="sorl-run-")) / rd.name if ship else rd
     try:
-        summary = _train(work, task["config"])
+        summary = _train(work, task["config"], task)
         out: dict[str, Any] = {"summary": summary}
         if ship:
             out["files"] = {f: (work / f).read_bytes() for f in SHIPPED if (work / f).exists()}
@@ -47,7 +51,7 @@ def execute_run(task: dict[str, Any]) -> dict[str, Any]:
             shutil.rmtree(work.parent, ignore_errors=True)
 
 
-def _train(rd: Path, config: dict[str, Any]) -> dict[str, Any]:
+def _train(rd: Path, config: dict[str, Any], task: dict[str, Any]) -> dict[str, Any]:
     import dataclasses
 
     from sorl.api import agent_from_config, make_env, train
@@ -66,7 +70,14 @@ def _train(rd: Path, config: dict[str, Any]) -> dict[str, Any]:
             flops = float("nan")
     finally:
         env.close()
+    rate = task.get("matmul_flops")
+    # What the run's lower bound needs: its updates, their cost, the machine's rate, and the
+    # share of the machine it had (1 / concurrent runs, when they filled the cores).
     speed = {"updates": summary["updates"], "wall_s": summary["wall_s"],
-             "flops_per_update": flops if flops == flops else None}
+             "flops_per_update": flops if flops == flops else None,
+             "matmul_flops": rate if rate is not None and rate == rate else None,
+             "concurrent_runs": int(task.get("workers") or 1),
+             "cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+             else os.cpu_count(), "machine_cores": os.cpu_count()}
     (rd / "speed.json").write_text(json.dumps(speed) + "\n")
     return summary
