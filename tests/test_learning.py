@@ -26,14 +26,17 @@ STOP = {
 SURVIVAL = {"gate": "threshold", "threshold": 0.5, "avoid": "min-danger", "gate_on": "proposed"}
 # TD3 and SAC with their published settings except a smaller batch, which halves the test time.
 SMALLER = {"batch_size": 64}
-# TD3 does not learn this task reliably here (open): measured, seed 0, best of the evaluations:
-# published settings 20k steps -> 135, 40k -> 1000; tau 1e-3 -> 1000 after 4k steps, but seed 1
-# -> < 800 in 20k; lr 1e-4/1e-3 -> < 800 in 20k; SO-TD3 likewise. DDPG (same actor) and SAC (same
-# twin critic) pass. Kept as expected failures, with a small budget, until it is understood.
-TD3 = {"batch_size": 64, "tau": 1e-3}
-TD3_OPEN = pytest.mark.xfail(
-    reason="TD3 learns InvertedPendulum unreliably (see comment)", strict=False
-)
+# TD3 keeps its published settings but for the exploration noise: with sigma 0.1 (published) and
+# 1000 warm-up steps its deterministic evaluations here fell to returns of 2-3 (the pole down in
+# two steps) for ~50 evaluations and reached only 254 / 160 after 20k steps (seeds 0 / 1); 10k
+# warm-up steps, PyTorch-style final-layer init, or no policy delay did not help; sigma 0.2
+# reached 1000 after 9.2k / 8.9k steps. A smaller batch (64) with sigma 0.2 did not (< 800 in 14k).
+TD3 = {"exploration_noise": 0.2}
+# SO-TD3 with the same settings and the survival layer below did not (best 270 / 111 in 15k
+# steps, seeds 0 / 1), while SO-DDPG and SO-SAC with the same layer pass: open, kept as an
+# expected failure with these measurements until it is understood.
+SO_TD3_OPEN = pytest.mark.xfail(reason="SO-TD3 does not learn InvertedPendulum here (see the "
+                                "comment)", strict=False)
 # DDPG keeps the paper-era TORCS settings but for tau: 1e-3 takes ~20k steps on this task,
 # 5e-3 about half (both measured here); the TORCS runs use 1e-3.
 
@@ -46,15 +49,15 @@ CASES = {
     # DDPG with the paper-era TORCS settings (300/600 units, batch 32, OU noise).
     "ddpg": ({"ddpg": {"tau": 5e-3}}, 30_000),
     "so-ddpg": ({"ddpg": {"tau": 5e-3}, **SURVIVAL}, 30_000),
-    "td3": ({"td3": TD3}, 10_000),
-    "so-td3": ({"td3": TD3, **SURVIVAL}, 10_000),
+    "td3": ({"td3": TD3}, 15_000),
+    "so-td3": ({"td3": TD3, **SURVIVAL}, 15_000),
     "sac": ({"sac": SMALLER}, 20_000),
     "so-sac": ({"sac": SMALLER, **SURVIVAL}, 20_000),
 }
 
 
 @pytest.mark.parametrize(
-    "algo", [pytest.param(a, marks=TD3_OPEN) if "td3" in a else a for a in CASES]
+    "algo", [pytest.param(a, marks=SO_TD3_OPEN) if a == "so-td3" else a for a in CASES]
 )
 def test_learns_inverted_pendulum(algo, tmp_path, pendulum):
     extra, budget = CASES[algo]
