@@ -453,12 +453,12 @@ def run_grids(
     t0 = time.perf_counter()
     view = _View(states, progress)
 
-    def keep(s: RunState) -> None:
+    def keep(s: RunState, how: str = "") -> None:
         if not commit:
             return
         write_manifest(results, manifest)
         err = commit_paths(result_paths(results, s.dir),
-                           f"results: {results.name} run {s.spec.run_id} ({s.state})")
+                           f"results: {results.name} run {s.spec.run_id} ({how or s.state})")
         if err:  # the files are on disk; only the commit is missing
             view.log(f"[yellow]not committed[/] {s.spec.run_id}: {err}")
 
@@ -472,7 +472,7 @@ def run_grids(
         view.log(f"reused {rid}")
     for s in states:
         if s.spec.run_id in out.reused:
-            keep(s)
+            keep(s, "reused")
     try:
         while queue or running:
             while queue and len(running) < workers:
