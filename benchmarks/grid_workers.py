@@ -11,11 +11,12 @@ one run alone on the whole machine, in the same invocation.
 from __future__ import annotations
 
 import argparse
-import json
 import multiprocessing as mp
 import os
 import sys
 from pathlib import Path
+
+from _common import write_json
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -73,10 +74,7 @@ def main() -> None:
           f"({', '.join(f'{x:.0f}' for x in pinned)})")
     print(f"pinned / shared: {res['pinned_vs_shared']:.2f}x; pinned / alone: "
           f"{res['pinned_vs_alone']:.2f}x")
-    out = Path(ns.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(res, indent=2) + "\n")
-    print(f"wrote {out}")
+    write_json(ns.out, res)
 
 
 if __name__ == "__main__":

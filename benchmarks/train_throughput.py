@@ -20,7 +20,8 @@ import platform
 import subprocess
 import sys
 import time
-from pathlib import Path
+
+from _common import write_json
 
 SB3_SNIPPET = r"""
 import json, sys, time
@@ -141,10 +142,7 @@ def main() -> None:
         print(f"SB3 baseline skipped ({last}); install with pip install -e .[bench]")
     res["so_cost_per_step"] = res["sorl_ddpg"]["steps_per_s"] / res["sorl_so-ddpg"]["steps_per_s"]
     print(f"SO-DDPG cost per step / DDPG: {res['so_cost_per_step']:.2f}x")
-    out = Path(ns.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(res, indent=2) + "\n")
-    print(f"wrote {out}")
+    write_json(ns.out, res)
 
 
 if __name__ == "__main__":
