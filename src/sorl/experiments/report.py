@@ -484,8 +484,8 @@ def write_report(results: Path, reps: int | None = None) -> Path:
               f"start of each invocation: {', '.join(_f(x / 1e9, 1) for x in rates) or 'none'} "
               "GFLOP/s; runs that did not record theirs use the highest. The bound ignores "
               "acting, the simulator and evaluations, and the update's own batch-32 products "
-              "run at about half the 1024×1024 rate on this machine "
-              "(`benchmarks/train_throughput.py` prints both), so wall / bound cannot reach 1.",
+              "run well below the 1024×1024 rate (`benchmarks/train_throughput.py` prints "
+              "both), so wall / bound cannot come near 1.",
               ""]
     seen: set[str] = set()
     for gname, vs in grids.items():
