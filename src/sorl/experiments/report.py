@@ -206,22 +206,29 @@ def _traces(run: Run) -> list[tuple[int, dict[str, np.ndarray]]]:
     return out
 
 
+def _gate_total(r: Run) -> int:
+    return sum(int(e.get("gate_activations") or 0) for e in r.episodes)
+
+
 def fig_track_map(variants: dict[str, dict[str, VariantData]], track: str | None,
                   out: Path) -> tuple[Path | None, str]:
     """The car's driven line on the track outline, coloured by predicted danger D, gate firings
-    marked, for the earliest and the latest traced episode of one survival run."""
+    marked, for the earliest and the latest traced episode of one survival run: the one whose
+    gate fired most (where the map has most to show), the first such run on ties."""
+    best: tuple[int, int] | None = None
     run = None
+    order = 0
     for vs in variants.values():
         for v in vs.values():
-            if v.algo.startswith("so-"):
-                for r in v.runs:
-                    if len(_traces(r)) >= 1:
-                        run = r
-                        break
-            if run:
-                break
-        if run:
-            break
+            if not v.algo.startswith("so-"):
+                continue
+            for r in v.runs:
+                order += 1
+                if not _traces(r):
+                    continue
+                key = (_gate_total(r), -order)
+                if best is None or key > best:
+                    best, run = key, r
     if run is None:
         return None, "no survival run has a trace with positions (trace_every = 0, or no TORCS)"
     tr = _traces(run)
@@ -466,7 +473,8 @@ def write_report(results: Path, reps: int | None = None) -> Path:
     p, note = fig_track_map(grids, track, figs)
     lines += ["## Track map", ""]
     if p is not None:
-        lines += ["Driven line of one SO-DDPG run on the track outline (TORCS's track data), "
+        lines += ["Driven line of the SO-DDPG run whose gate fired most, on the track outline "
+                  "(TORCS's track data), "
                   "coloured by the predicted danger D, red crosses where the gate fired; the "
                   "circle is where the episode ended. Left: earliest traced training episode; "
                   "right: latest.", "", f"![track map](figures/{p.name})", ""]
