@@ -32,11 +32,12 @@ SMALLER = {"batch_size": 64}
 # warm-up steps, PyTorch-style final-layer init, or no policy delay did not help; sigma 0.2
 # reached 1000 after 9.2k / 8.9k steps. A smaller batch (64) with sigma 0.2 did not (< 800 in 14k).
 TD3 = {"exploration_noise": 0.2}
-# SO-TD3 with the same settings and the survival layer below did not (best 270 / 111 in 15k
-# steps, seeds 0 / 1), while SO-DDPG and SO-SAC with the same layer pass: open, kept as an
-# expected failure with these measurements until it is understood.
-SO_TD3_OPEN = pytest.mark.xfail(reason="SO-TD3 does not learn InvertedPendulum here (see the "
-                                "comment)", strict=False)
+# SO-TD3 with those settings and the survival layer below, storing the executed action (the
+# default), did not (best 270 / 111 in 15k steps, seeds 0 / 1): its gate fired on 20-35% of the
+# steps late in training. Storing the proposed action instead reached 1000 after 2.9k / 5.7k /
+# 13.7k steps (seeds 0 / 1 / 2). Gate threshold 0.8, or 50 terminations before the gate opens,
+# had not reached 800 when stopped (6.5k / 9.2k steps).
+SO_TD3 = {"td3": TD3, **SURVIVAL, "store": "proposed"}
 # DDPG keeps the paper-era TORCS settings but for tau: 1e-3 takes ~20k steps on this task,
 # 5e-3 about half (both measured here); the TORCS runs use 1e-3.
 
@@ -50,15 +51,13 @@ CASES = {
     "ddpg": ({"ddpg": {"tau": 5e-3}}, 30_000),
     "so-ddpg": ({"ddpg": {"tau": 5e-3}, **SURVIVAL}, 30_000),
     "td3": ({"td3": TD3}, 15_000),
-    "so-td3": ({"td3": TD3, **SURVIVAL}, 15_000),
+    "so-td3": (SO_TD3, 15_000),
     "sac": ({"sac": SMALLER}, 20_000),
     "so-sac": ({"sac": SMALLER, **SURVIVAL}, 20_000),
 }
 
 
-@pytest.mark.parametrize(
-    "algo", [pytest.param(a, marks=SO_TD3_OPEN) if a == "so-td3" else a for a in CASES]
-)
+@pytest.mark.parametrize("algo", list(CASES))
 def test_learns_inverted_pendulum(algo, tmp_path, pendulum):
     extra, budget = CASES[algo]
     agent = sorl.make_agent(algo, pendulum, seed=0, warmup_steps=1000, **STOP, **extra)
