@@ -30,7 +30,7 @@ SMALLER = {"batch_size": 64}
 # 1000 warm-up steps its deterministic evaluations here fell to returns of 2-3 (the pole down in
 # two steps) for ~50 evaluations and reached only 254 / 160 after 20k steps (seeds 0 / 1); 10k
 # warm-up steps, PyTorch-style final-layer init, or no policy delay did not help; sigma 0.2
-# reached 1000 after 9.2k / 8.9k steps. A smaller batch (64) with sigma 0.2 did not (< 800 in 14k).
+# reached 1000 after 9.2k / 8.9k steps. Batch 64 with sigma 0.2 did not (best 160 in 15k).
 TD3 = {"exploration_noise": 0.2}
 # SO-TD3 with those settings and the survival layer below, storing the executed action (the
 # default), did not (best 270 / 111 in 15k steps, seeds 0 / 1): its gate fired on 20-35% of the
