@@ -15,22 +15,28 @@ from typing import Any
 import numpy as np
 
 
+def _best_seconds(f: Any, args: Any, reps: int) -> float:
+    """Seconds per call of the jitted ``f(args)``, best of three rounds of ``reps`` calls."""
+    import jax
+
+    jax.block_until_ready(f(args))  # compile
+    best = float("inf")
+    for _ in range(3):
+        t = time.perf_counter()
+        for _ in range(reps):
+            y = f(args)
+        jax.block_until_ready(y)
+        best = min(best, (time.perf_counter() - t) / reps)
+    return best
+
+
 def matmul_rate(n: int = 1024, reps: int = 20) -> float:
     """Sustained float32 ``n×n`` matrix-multiply rate of this machine through XLA, FLOP/s."""
     import jax
     import jax.numpy as jnp
 
     a = jnp.ones((n, n), jnp.float32)
-    f = jax.jit(lambda x: x @ x)
-    f(a).block_until_ready()
-    best = float("inf")
-    for _ in range(3):
-        t = time.perf_counter()
-        for _ in range(reps):
-            y = f(a)
-        y.block_until_ready()
-        best = min(best, (time.perf_counter() - t) / reps)
-    return 2.0 * n**3 / best
+    return 2.0 * n**3 / _best_seconds(jax.jit(lambda x: x @ x), a, reps)
 
 
 def small_dot_rate(batch: int, hidden: tuple[int, ...], in_dim: int, reps: int = 300) -> float:
@@ -52,15 +58,7 @@ def small_dot_rate(batch: int, hidden: tuple[int, ...], in_dim: int, reps: int =
         # forward, weight gradient, input gradient: the three products of a layer's update
         return [(x @ w, x.T @ g, g @ w.T) for x, w, g in args]
 
-    jax.block_until_ready(f(f_in))
-    best = float("inf")
-    for _ in range(3):
-        t = time.perf_counter()
-        for _ in range(reps):
-            y = f(f_in)
-        jax.block_until_ready(y)
-        best = min(best, (time.perf_counter() - t) / reps)
-    return flops / best
+    return flops / _best_seconds(f, f_in, reps)
 
 
 def _flops(lowered: Any) -> float:
