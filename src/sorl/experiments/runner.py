@@ -169,11 +169,6 @@ def machine() -> dict[str, Any]:
 
 
 # -- committing results as runs end --------------------------------------------------------
-#: Run files that are results (small); checkpoints and TensorBoard events stay out of git.
-RESULT_FILES = ("config.toml", "summary.json", "episodes.jsonl", "evals.jsonl", "speed.json",
-                "status.json")
-
-
 def git_toplevel(path: Path) -> Path:
     """The work tree that holds ``path`` (which need not exist yet), or a :class:`ResultsError`."""
     where = path.resolve()
@@ -192,7 +187,10 @@ def git_toplevel(path: Path) -> Path:
 
 def result_paths(results: Path, run_dir: Path | None = None) -> list[Path]:
     """The files of ``results`` to keep in git: the manifest, the report and its figures, and
-    each run's (or only ``run_dir``'s) :data:`RESULT_FILES` and traces."""
+    each run's (or only ``run_dir``'s) result files
+    (:func:`sorl.experiments.worker.result_files`)."""
+    from sorl.experiments.worker import result_files
+
     paths = [p for p in (results / MANIFEST, results / "report.md") if p.exists()]
     if run_dir is None:
         paths += sorted((results / "figures").glob("*.png"))
@@ -200,8 +198,7 @@ def result_paths(results: Path, run_dir: Path | None = None) -> list[Path]:
     else:
         dirs = [run_dir]
     for d in dirs:
-        paths += [d / f for f in RESULT_FILES if (d / f).exists()]
-        paths += sorted((d / "traces").glob("*.npz"))
+        paths += [d / f for f in result_files(d)]
     return paths
 
 
@@ -468,10 +465,9 @@ def run_grids(
     slots = cpu_slots(workers) if (pin and not ray_address) else [None] * workers
     free = list(range(workers))
     slot_of: dict[Any, int] = {}
-    for rid in out.reused:
-        view.log(f"reused {rid}")
     for s in states:
         if s.spec.run_id in out.reused:
+            view.log(f"reused {s.spec.run_id}")
             keep(s, "reused")
     try:
         while queue or running:
@@ -546,18 +542,16 @@ def cpu_slots(workers: int) -> list[list[int] | None]:
 def _copy_from(reuse: tuple[Path, ...], s: RunState) -> bool:
     """Copy a complete run with ``s``'s id from a ``reuse`` directory (its result files and
     traces, not checkpoints); True if one was found."""
+    from sorl.experiments.worker import result_files
+
     for d in reuse:
         src = d / "runs" / s.spec.run_id
         if not (src / "summary.json").exists():
             continue
-        s.dir.mkdir(parents=True, exist_ok=True)
-        for f in RESULT_FILES:
-            if f != "summary.json" and (src / f).exists():
-                write_bytes_atomic(s.dir / f, (src / f).read_bytes())
-        for t in sorted((src / "traces").glob("*.npz")):
-            write_bytes_atomic(s.dir / "traces" / t.name, t.read_bytes())
-        # last: a summary marks the run complete, so an interrupted copy is not mistaken for one
-        write_bytes_atomic(s.dir / "summary.json", (src / "summary.json").read_bytes())
+        # summary.json last: it marks the run complete, so an interrupted copy is not one
+        names = [f for f in result_files(src) if f != "summary.json"] + ["summary.json"]
+        for f in names:
+            write_bytes_atomic(s.dir / f, (src / f).read_bytes())
         return True
     return False
 

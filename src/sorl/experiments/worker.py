@@ -14,9 +14,19 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-# The small files of a run that travel back from a Ray node without the shared results dir
-# (checkpoints stay behind: they hold the replay buffer).
-SHIPPED = ("config.toml", "episodes.jsonl", "evals.jsonl", "summary.json", "speed.json")
+#: The small files of a run that are its results: what travels back from a Ray node without the
+#: shared results dir, what ``--reuse`` copies and ``--commit`` commits (with the traces).
+#: Checkpoints (they hold the replay buffer) and TensorBoard events are not results.
+RESULT_FILES = ("config.toml", "episodes.jsonl", "evals.jsonl", "speed.json", "status.json",
+                "summary.json")
+
+
+def result_files(run_dir: Path) -> list[str]:
+    """The result files ``run_dir`` has, relative to it: :data:`RESULT_FILES`, then traces.
+    ``summary.json`` (which marks a run complete) comes last of the files."""
+    names = [f for f in RESULT_FILES if (run_dir / f).exists()]
+    names += [f"traces/{p.name}" for p in sorted((run_dir / "traces").glob("*.npz"))]
+    return names
 
 
 def execute_run(task: dict[str, Any]) -> dict[str, Any]:
@@ -41,10 +51,7 @@ def execute_run(task: dict[str, Any]) -> dict[str, Any]:
         summary = _train(work, task["config"], task)
         out: dict[str, Any] = {"summary": summary}
         if ship:
-            out["files"] = {f: (work / f).read_bytes() for f in SHIPPED if (work / f).exists()}
-            traces = work / "traces"
-            for p in sorted(traces.glob("*.npz")) if traces.exists() else []:
-                out["files"][f"traces/{p.name}"] = p.read_bytes()
+            out["files"] = {f: (work / f).read_bytes() for f in result_files(work)}
         return out
     finally:
         if ship:
