@@ -374,14 +374,11 @@ def run_bound_s(r: Run, rate: float, concurrent: int) -> float:
                          float(sp.get("flops_per_update") or "nan"), rate * share)
 
 
-def _below_one(row: str) -> bool:
-    try:
-        return float(row.rstrip(" |").rsplit("|", 1)[-1]) < 1.0
-    except ValueError:
-        return False
-
-
-def speed_rows(variants: dict[str, VariantData], rate: float, concurrent: int) -> list[str]:
+def speed_rows(
+    variants: dict[str, VariantData], rate: float, concurrent: int
+) -> tuple[list[str], list[float]]:
+    """The speed table's lines, and each variant's wall / bound."""
+    ratios: list[float] = []
     rows = ["| variant | complete runs | updates (sum) | wall s (sum) | MFLOP / update "
             "| lower bound s (sum) | wall / bound |", "|---|---|---|---|---|---|---|"]
     for v in variants.values():
@@ -395,9 +392,10 @@ def speed_rows(variants: dict[str, VariantData], rate: float, concurrent: int) -
         flops = float(np.mean(fl)) if fl else float("nan")
         bound = sum(run_bound_s(r, rate, concurrent) for r in done)
         ratio = wall / bound if bound > 0 else float("nan")
+        ratios.append(ratio)
         rows.append(f"| {v.name} | {len(done)} | {ups} | {wall:.0f} | {_f(flops / 1e6, 3)} "
                     f"| {_g(bound)} | {_g(ratio)} |")
-    return rows
+    return rows, ratios
 
 
 # -- the report --------------------------------------------------------------------------------
@@ -499,10 +497,10 @@ def write_report(results: Path, reps: int | None = None) -> Path:
     for gname, vs in grids.items():
         uniq = {k: v for k, v in vs.items() if k not in seen}
         seen |= set(vs)
-        rows = speed_rows(uniq, rate, concurrent)
-        if len(rows) > 2:
+        rows, ratios = speed_rows(uniq, rate, concurrent)
+        if ratios:
             lines += [f"{gname}:", "", *rows, ""]
-            if any(_below_one(r) for r in rows[2:]):
+            if any(x < 1.0 for x in ratios):
                 lines += ["**A wall / bound below 1 is impossible**: the matmul rate was "
                           "measured while the machine was busy (too low). Treat these ratios "
                           "as unknown.", ""]
