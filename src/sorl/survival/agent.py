@@ -161,9 +161,7 @@ class SurvivalAgent(Agent):
         if sc.avoid == "negate":
             return -a
         if sc.avoid == "brake":
-            return np.asarray(
-                avoidance.brake(a, sc.brake_throttle_dims, sc.brake_dims, sc.brake_value)
-            )
+            return avoidance.brake(a, sc.brake_throttle_dims, sc.brake_dims, sc.brake_value)
         return a_min
 
     def _decide(

@@ -26,17 +26,16 @@ def reflect(a: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
 
 
 def brake(
-    a: jnp.ndarray, throttle_dims: Sequence[int], brake_dims: Sequence[int], brake_value: float
-) -> jnp.ndarray:
+    a: np.ndarray, throttle_dims: Sequence[int], brake_dims: Sequence[int], brake_value: float
+) -> np.ndarray:
     """Keep steering, cut the throttle to its lowest value, press the brake to ``brake_value``.
 
-    ``brake_value`` is a fraction of the brake's range (0: released, 1: full).
+    ``brake_value`` is a fraction of the brake's range (0: released, 1: full). NumPy on the host,
+    where the agent calls it each time the gate fires: a JAX dispatch per index would cost more.
     """
-    out = jnp.asarray(a)
-    for i in throttle_dims:
-        out = out.at[..., i].set(-1.0)
-    for i in brake_dims:
-        out = out.at[..., i].set(2.0 * brake_value - 1.0)
+    out = np.array(a, dtype=np.float32)
+    out[..., list(throttle_dims)] = -1.0
+    out[..., list(brake_dims)] = 2.0 * brake_value - 1.0
     return out
 
 
