@@ -13,12 +13,8 @@ from __future__ import annotations
 import argparse
 import multiprocessing as mp
 import os
-import sys
-from pathlib import Path
 
 from _common import write_json
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def _child(cpus: list[int] | None, steps: int, ready: object, start: object, q: object) -> None:
