@@ -8,6 +8,7 @@ that names the fix.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import tomllib
 import typing
@@ -28,20 +29,31 @@ class DDPGConfig:
     """DDPG (Lillicrap et al. 2016) with the usual TORCS settings of the paper's era."""
 
     actor_hidden: tuple[int, ...] = (300, 600)
+    """Hidden layer sizes of the actor network."""
     critic_hidden: tuple[int, ...] = (300, 600)
+    """Hidden layer sizes of the critic network."""
     actor_lr: float = 1e-4
+    """Adam learning rate of the actor."""
     critic_lr: float = 1e-3
+    """Adam learning rate of the critic."""
     gamma: float = 0.99
+    """Discount factor, in (0, 1]."""
     tau: float = 1e-3
+    """Target-network update rate per gradient update (Polyak), in (0, 1]."""
     batch_size: int = 32
+    """Transitions per gradient update."""
     buffer_size: int = 100_000
+    """Replay buffer capacity, in transitions."""
     noise: Literal["ou", "gaussian"] = "ou"
-    # Ornstein-Uhlenbeck per action dimension; one value is broadcast to every dimension.
+    """Exploration noise: ou (Ornstein-Uhlenbeck) or gaussian (std ou_sigma)."""
     ou_theta: tuple[float, ...] = (0.15,)
+    """OU mean reversion per action dimension (one value is broadcast to every dimension)."""
     ou_mu: tuple[float, ...] = (0.0,)
+    """OU mean per action dimension, in normalised action units [-1, 1]."""
     ou_sigma: tuple[float, ...] = (0.2,)
-    # Linear decay of the noise scale to 0 over this many steps (0: no decay).
+    """OU (or Gaussian) noise scale per action dimension, in normalised action units."""
     noise_decay_steps: int = 0
+    """Linear decay of the noise scale to 0 over this many env steps (0: no decay)."""
 
 
 @dataclass
@@ -49,17 +61,29 @@ class TD3Config:
     """TD3 (Fujimoto et al. 2018) with its published defaults."""
 
     actor_hidden: tuple[int, ...] = (256, 256)
+    """Hidden layer sizes of the actor network."""
     critic_hidden: tuple[int, ...] = (256, 256)
+    """Hidden layer sizes of each of the two critic networks."""
     actor_lr: float = 3e-4
+    """Adam learning rate of the actor."""
     critic_lr: float = 3e-4
+    """Adam learning rate of the critics."""
     gamma: float = 0.99
+    """Discount factor, in (0, 1]."""
     tau: float = 5e-3
+    """Target-network update rate per gradient update (Polyak), in (0, 1]."""
     batch_size: int = 256
+    """Transitions per gradient update."""
     buffer_size: int = 1_000_000
+    """Replay buffer capacity, in transitions."""
     policy_delay: int = 2
+    """Critic updates per actor and target-network update."""
     target_noise: float = 0.2
+    """Std of the target policy smoothing noise, in normalised action units."""
     noise_clip: float = 0.5
+    """Clip of the target policy smoothing noise, in normalised action units."""
     exploration_noise: float = 0.1
+    """Std of the Gaussian exploration noise, in normalised action units."""
 
 
 @dataclass
@@ -67,17 +91,27 @@ class SACConfig:
     """SAC (Haarnoja et al. 2018, automatic temperature) with its published defaults."""
 
     actor_hidden: tuple[int, ...] = (256, 256)
+    """Hidden layer sizes of the actor network."""
     critic_hidden: tuple[int, ...] = (256, 256)
+    """Hidden layer sizes of each of the two critic networks."""
     actor_lr: float = 3e-4
+    """Adam learning rate of the actor."""
     critic_lr: float = 3e-4
+    """Adam learning rate of the critics."""
     alpha_lr: float = 3e-4
+    """Adam learning rate of the entropy temperature alpha."""
     gamma: float = 0.99
+    """Discount factor, in (0, 1]."""
     tau: float = 5e-3
+    """Target-network update rate per gradient update (Polyak), in (0, 1]."""
     batch_size: int = 256
+    """Transitions per gradient update."""
     buffer_size: int = 1_000_000
+    """Replay buffer capacity, in transitions."""
     init_alpha: float = 1.0
-    # None: -dim(A), the published heuristic.
+    """Initial entropy temperature alpha."""
     target_entropy: float | None = None
+    """Target entropy of the temperature update (None: -dim(A), the published heuristic)."""
 
 
 @dataclass
@@ -85,29 +119,43 @@ class SurvivalConfig:
     """The survival layer (NA function, labels, gate, avoidance) of Ye et al. 2017."""
 
     label: Literal["gaussian", "step", "ramp"] = "gaussian"
-    # Label of pairs from an episode that reached the max-allowed step: 0, or not stored.
+    """Shape f_d(i, n) of the danger labels of an episode that ended early."""
     survived: Literal["zero", "skip"] = "zero"
+    """Pairs of an episode that reached the max-allowed step: labelled 0 (zero) or not stored."""
     hidden: tuple[int, ...] = (64, 64)
+    """Hidden layer sizes of the NA (danger) network D(s, a)."""
     lr: float = 1e-3
+    """Adam learning rate of D."""
     loss: Literal["mse", "bce"] = "mse"
+    """Loss of D against its labels: squared error (mse) or binary cross-entropy (bce)."""
     batch_size: int = 64
+    """Labelled pairs per update of D."""
     buffer_size: int = 100_000
+    """Capacity of the labelled-pair buffer of D, in pairs."""
     updates_per_step: int = 1
+    """Updates of D per environment step."""
     gate: Literal["paper", "threshold", "both"] = "paper"
+    """When the agent is in danger: paper (d > previous reward), threshold (d > threshold), both."""
     threshold: float = 0.5
-    # "previous": D(s_{t-1}, a_{t-1}) as in the paper; "proposed": D(s_t, a_t) of this proposal.
+    """Danger threshold of the threshold and both gates, in [0, 1]."""
     gate_on: Literal["previous", "proposed"] = "previous"
+    """Which pair d rates: previous, D(s_t-1, a_t-1) as in the paper; proposed, D(s_t, a_t)."""
     avoid: Literal["negate", "brake", "min-danger"] = "negate"
-    # brake: the action dimensions set to their lowest value (throttle) and to brake_value.
+    """Action executed when the gate fires: negate (-a), brake, or min-danger (least D)."""
     brake_throttle_dims: tuple[int, ...] = (1,)
+    """brake avoidance: action dimensions set to their lowest value (the throttle)."""
     brake_dims: tuple[int, ...] = ()
+    """brake avoidance: action dimensions set to brake_value (the brake)."""
     brake_value: float = 0.5
+    """brake avoidance: brake pressure as a fraction of its range (0 released, 1 full)."""
     min_danger_candidates: int = 16
+    """min-danger avoidance: candidates rated (the proposal, its negation, perturbations)."""
     min_danger_sigma: float = 0.3
-    # Which action enters the replay buffer: the executed one (paper) or the proposed one.
+    """min-danger avoidance: std of the perturbations, in normalised action units."""
     store: Literal["executed", "proposed"] = "executed"
-    # The gate stays off until D has been trained on this many labelled early terminations.
+    """Action entering the replay buffer: the executed one (paper) or the proposed one."""
     min_terminations: int = 1
+    """The gate stays off until D has been trained on this many labelled early terminations."""
 
 
 @dataclass
@@ -115,26 +163,42 @@ class TrainConfig:
     """One training run: algorithm, environment, budget, evaluation and bookkeeping."""
 
     algo: Algo = "so-ddpg"
+    """Algorithm: ddpg, td3, sac, or its survival-oriented version so-ddpg, so-td3, so-sac."""
     env: str = "InvertedPendulum-v5"
-    # Keyword arguments for gymnasium.make, as a TOML table or KEY=VALUE on the command line.
+    """Gymnasium environment id with a Box action space (e.g. sorl/TorcsLaneKeeping-v0)."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Keyword arguments for gymnasium.make, as a TOML table or KEY=VALUE on the command line."""
     seed: int = 0
-    # Budget: stop at whichever comes first; 0 disables that limit.
+    """Seed of the networks, the noise, replay sampling and the episode resets."""
     steps: int = 50_000
+    """Budget in environment steps (0: none); training stops at the first budget reached."""
     episodes: int = 0
+    """Budget in episodes (0: none); training stops at the first budget reached."""
     run_dir: str = ""
+    """Directory of the run's logs and checkpoints (empty: a new one under runs/)."""
     warmup_steps: int = 1_000
+    """Environment steps of uniform random actions before the first update."""
     updates_per_step: int = 1
+    """Gradient updates of the base algorithm per environment step."""
     eval_every: int = 10
+    """Evaluate (no noise, no gate, and gated for SO agents) every this many episodes (0: never)."""
     eval_episodes: int = 1
+    """Episodes per evaluation."""
     checkpoint_every: int = 10
-    # Stop early once this many consecutive evaluations reached stop_return (0: never).
+    """Write checkpoints/latest.pkl every this many episodes (and always at the end, on Ctrl-C)."""
     stop_after_evals: int = 0
+    """Stop once this many consecutive evaluations survived with stop_return or more (0: never)."""
     stop_return: float = math.inf
+    """Evaluation return that counts toward stop_after_evals."""
     tensorboard: bool = True
+    """Write TensorBoard scalars to RUN_DIR/tb."""
     progress: bool = True
-    # Write a per-step trace (position, danger, gate) of every K-th episode to traces/ (0: off).
+    """Show a live progress bar when stdout is a terminal (false: plain log lines instead)."""
+    log_every_s: float = 30.0
+    """Without a bar (not a terminal, or progress false): a plain status line every this many
+    seconds, in s (0: none)."""
     trace_every: int = 0
+    """Write a per-step trace (position, danger, gate) of every K-th episode to traces/ (0: off)."""
     ddpg: DDPGConfig = field(default_factory=DDPGConfig)
     td3: TD3Config = field(default_factory=TD3Config)
     sac: SACConfig = field(default_factory=SACConfig)
@@ -155,6 +219,30 @@ class TrainConfig:
 
 def _hints(cls: type) -> dict[str, Any]:
     return typing.get_type_hints(cls)
+
+
+@functools.cache
+def field_docs(cls: type) -> dict[str, str]:
+    """The docstring under each field of dataclass ``cls`` (``--help`` reads them: the help
+    cannot drift from the code); one line each, whitespace collapsed."""
+    import ast
+    import inspect
+    import itertools
+    import textwrap
+
+    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    out: dict[str, str] = {}
+    for node, nxt in itertools.pairwise(body):
+        if (
+            isinstance(node, ast.AnnAssign)
+            and isinstance(node.target, ast.Name)
+            and isinstance(nxt, ast.Expr)
+            and isinstance(nxt.value, ast.Constant)
+            and isinstance(nxt.value.value, str)
+        ):
+            out[node.target.id] = " ".join(nxt.value.value.split())
+    return out
 
 
 def coerce(value: Any, tp: Any, name: str) -> Any:
@@ -274,6 +362,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     for name, v in nonneg.items():
         if v < 0:
             raise ConfigError(f"{name} must be >= 0, got {v}; pass a non-negative number")
+    if not cfg.log_every_s >= 0:
+        raise ConfigError(f"log_every_s must be >= 0 seconds, got {cfg.log_every_s}")
     if cfg.steps == 0 and cfg.episodes == 0:
         raise ConfigError("no budget: set --steps N or --episodes N (> 0)")
     if cfg.updates_per_step < 1:

@@ -1,7 +1,9 @@
-"""The run directory's logs: JSON lines per episode and per evaluation, and TensorBoard."""
+"""The run directory's logs: JSON lines per episode and per evaluation, a CSV table, TensorBoard."""
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 import math
 import os
@@ -74,18 +76,72 @@ class Scalars:
     """TensorBoard scalars through tensorboardX (no TensorFlow), or nothing when disabled."""
 
     def __init__(self, logdir: Path | None, purge_step: int | None = None):
-        self._w = None
-        if logdir is not None:
-            from tensorboardX import SummaryWriter
-
-            self._w = SummaryWriter(str(logdir), purge_step=purge_step, flush_secs=10)
+        self._w: Any = None
+        # Opened on the first scalar: a resumed run with nothing left to do must not leave an
+        # empty event file behind.
+        self._logdir, self._purge_step = logdir, purge_step
 
     def add(self, tag: str, value: Any, step: int) -> None:
-        if self._w is not None and value is not None:
-            v = float(value)
-            if math.isfinite(v):
-                self._w.add_scalar(tag, v, step)
+        if self._logdir is None or value is None:
+            return
+        v = float(value)
+        if not math.isfinite(v):
+            return
+        if self._w is None:
+            from tensorboardX import SummaryWriter
+
+            self._w = SummaryWriter(str(self._logdir), purge_step=self._purge_step, flush_secs=10)
+        self._w.add_scalar(tag, v, step)
 
     def close(self) -> None:
         if self._w is not None:
             self._w.close()
+
+
+class CsvLog:
+    """``progress.csv``: one row per episode with fixed columns (as SB3's CSV output), for
+    spreadsheets and pandas; ``truncate(n)`` keeps the first n rows (used by resume)."""
+
+    def __init__(self, path: Path, columns: tuple[str, ...]):
+        self.path, self.columns = path, columns
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._f = self.path.open("a", encoding="utf-8", newline="")
+        self._w = csv.writer(self._f, lineterminator="\n")
+
+    def _row(self, record: dict[str, Any]) -> list[Any]:
+        out = []
+        for c in self.columns:
+            v = _jsonable(record.get(c))
+            out.append("" if v is None else v)
+        return out
+
+    def write(self, record: dict[str, Any]) -> None:
+        self._w.writerow(self._row(record))
+        self._f.flush()
+
+    def sync(self) -> None:
+        self._f.flush()
+        os.fsync(self._f.fileno())
+
+    def truncate(self, n: int) -> None:
+        """Keep the header and the first ``n`` complete rows (a torn last row is dropped)."""
+        self._f.close()
+        text = self.path.read_text(encoding="utf-8") if self.path.exists() else ""
+        lines = text.splitlines(keepends=True)
+        header = ",".join(self.columns) + "\n"
+        rows = lines[1 : 1 + n] if lines and lines[0] == header else []
+        rows = [r for r in rows if r.endswith("\n")]
+        buf = io.StringIO()
+        buf.write(header)
+        buf.writelines(rows)
+        tmp = self.path.with_suffix(".tmp")
+        with tmp.open("w", encoding="utf-8", newline="") as f:
+            f.write(buf.getvalue())
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, self.path)
+        self._f = self.path.open("a", encoding="utf-8", newline="")
+        self._w = csv.writer(self._f, lineterminator="\n")
+
+    def close(self) -> None:
+        self._f.close()

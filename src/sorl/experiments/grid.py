@@ -58,8 +58,11 @@ _CLAIM_KINDS = ("faster", "insensitive")
 _OWNED = {
     "algo", "env", "env_kwargs", "seed", "episodes", "steps", "run_dir", "eval_every",
     "eval_episodes", "stop_after_evals", "stop_return", "trace_every", "checkpoint_every",
-    "progress", "tensorboard",
+    "progress", "tensorboard", "log_every_s",
 }  # fmt: skip
+# Bookkeeping settings added after results were committed: left out of the run ids and the plan
+# hash, so those results stay valid (a new setting would otherwise change every hash).
+_ADDED_BOOKKEEPING = ("log_every_s", "checkpoint_minutes")
 
 
 class GridError(SorlError, ValueError):
@@ -164,7 +167,10 @@ class Grid:
         """Hash of what the grid means (the configs of seed 0 of every variant and the claims):
         comments and layout of the file do not change it; another preset or setting does."""
         data = {
-            "runs": [_run_config(self, v, 0) for v in self.variants],
+            "runs": [
+                {k: c for k, c in _run_config(self, v, 0).items() if k not in _ADDED_BOOKKEEPING}
+                for v in self.variants
+            ],
             "variants": [v.name for v in self.variants],
             "claims": [dataclasses.asdict(c) for c in self.claims],
         }
@@ -175,7 +181,11 @@ class Grid:
 def _identity(cfg: dict[str, Any]) -> dict[str, Any]:
     """The settings that change what a run computes: bookkeeping and unused sections dropped."""
     base = cfg["algo"].removeprefix("so-")
-    out = {k: v for k, v in cfg.items() if k not in ("run_dir", "progress", "tensorboard")}
+    out = {
+        k: v
+        for k, v in cfg.items()
+        if k not in ("run_dir", "progress", "tensorboard", *_ADDED_BOOKKEEPING)
+    }
     for section in ("ddpg", "td3", "sac"):
         if section != base:
             out.pop(section, None)
@@ -223,6 +233,8 @@ def _run_config(g: Grid, v: Variant, seed: int) -> dict[str, Any]:
         "checkpoint_every": g.checkpoint_every,
         "progress": False,
         "tensorboard": False,
+        # the grid's own view reports the runs; a status line per worker would interleave with it
+        "log_every_s": 0.0,
     }
     where = f"{g.path.name}: variant {v.name!r}"
     try:
