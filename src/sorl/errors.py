@@ -25,3 +25,7 @@ class NonFiniteLossError(SorlError, FloatingPointError):
 
 class CheckpointError(SorlError, OSError):
     """A checkpoint could not be written or read (disk full, corrupt file)."""
+
+
+class SimulatorError(SorlError, RuntimeError):
+    """A simulator could not be (re)started after bounded retries (TORCS died at every reset)."""

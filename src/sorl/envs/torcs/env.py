@@ -3,7 +3,8 @@
 One TORCS process per episode: ``reset`` (re)launches ``torcs-bin`` on the instance's own UDP
 port (~20-35 ms), every ``step`` is one UDP request/reply with the robot (0.02 s of simulated
 time; 0.022 s after the start countdown, see DESIGN.md). A dead or silent simulator is detected
-within ``sim_timeout_s``, killed, and reported as a truncation with ``info["sim_failure"]``.
+within ``sim_timeout_s``, killed, and reported as a truncation with ``info["sim_failure"]``;
+one that dies before the first observation of an episode is relaunched by ``reset`` itself.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import gymnasium as gym
 import numpy as np
 
 from sorl.envs.torcs.scr import DEFAULT_ANGLES, ScrClient, ScrClosed, ScrTimeout
+from sorl.errors import SimulatorError
 
 __all__ = ["OBS_NAMES", "REWARDS", "TERMINATIONS", "TorcsLaneKeepingEnv", "python_gear"]
 
@@ -98,6 +100,9 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
         max_robot_timeouts: after that many unanswered observations in a row the robot ends the
             race (0: never); such an end is reported as ``sim_failure="client_timeout"``.
         sim_timeout_s: silence after which the simulator counts as hung.
+        reset_attempts: launches ``reset`` tries when the simulator dies or hangs before its
+            first observation (each counts in ``sim_failures``); then it raises
+            :class:`~sorl.errors.SimulatorError`.
         server: ``"host:port"`` of an already running SCR server (e.g. the SCR-patched TORCS of
             gym_torcs, ``"127.0.0.1:3001"``) instead of launching TORCS; ``reset`` then asks it
             to restart the race (``meta 1``).
@@ -125,6 +130,7 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
         reply_timeout_ms: int = 10000,
         max_robot_timeouts: int = 3,
         sim_timeout_s: float = 1.0,
+        reset_attempts: int = 3,
         server: str | None = None,
         angles: tuple[float, ...] = DEFAULT_ANGLES,
         info_sensors: bool = True,
@@ -137,6 +143,9 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError("max_episode_steps must be positive or None")
         if sim_timeout_s <= 0:
             raise ValueError("sim_timeout_s must be positive")
+        if reset_attempts < 1:
+            raise ValueError("reset_attempts must be >= 1")
+        self.reset_attempts = int(reset_attempts)
         self.reward_name = reward
         self.action_mode = action_mode
         self.max_episode_steps = max_episode_steps
@@ -260,14 +269,16 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
         t0 = time.perf_counter()
         if self._server is not None:
             self._restart_external()
+            try:
+                s = self._recv()
+            except (_SimFailure, ScrClosed) as exc:
+                self._kill()
+                raise SimulatorError(
+                    f"the SCR server {self._server[0]}:{self._server[1]} sent no first "
+                    f"observation ({exc or 'closed'}); check that it is running"
+                ) from exc
         else:
-            self._kill()
-            self._proc, self._client = self._launcher.launch()
-        try:
-            s = self._recv()
-        except (_SimFailure, ScrClosed) as exc:
-            self._kill()
-            raise RuntimeError(f"TORCS sent no first observation ({exc})") from exc
+            s = self._launch_first_obs()
         self.last_reset_ms = (time.perf_counter() - t0) * 1000.0
         self._sensors = s
         self._obs = self._observe(s)
@@ -278,6 +289,30 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
         self._done = False
         self.episodes += 1
         return self._obs, {"sensors": s, "reset_ms": self.last_reset_ms, "port": self.port}
+
+    def _launch_first_obs(self) -> dict[str, Any]:
+        # A death between the handshake and the first observation is the same accident as one
+        # during a step (the simulator was killed or crashed): relaunch, a bounded number of times.
+        reasons = []
+        for _ in range(self.reset_attempts):
+            self._kill()
+            self._proc, self._client = self._launcher.launch()
+            try:
+                return self._recv()
+            except (_SimFailure, ScrClosed) as exc:
+                reason = exc.reason if isinstance(exc, _SimFailure) else "race_ended"
+                reasons.append(reason)
+                self.sim_failures += 1
+                output = self._proc.output(600) if self._proc is not None else ""
+                log.warning(
+                    "TORCS %s before the first observation on port %d (relaunching): %s",
+                    reason, self.port, output,
+                )  # fmt: skip
+                self._kill()
+        raise SimulatorError(
+            f"TORCS sent no first observation in {self.reset_attempts} launches "
+            f"({', '.join(reasons)}); see the TORCS output logged above, or raise reset_attempts"
+        )
 
     def _restart_external(self) -> None:
         assert self._server is not None

@@ -26,6 +26,7 @@ from xml.sax.saxutils import quoteattr
 
 from sorl.envs.torcs.scr import DEFAULT_ANGLES, ScrClient, ScrTimeout
 from sorl.envs.torcs.tracks import TrackInfo, data_dir, resolve_track
+from sorl.errors import SimulatorError, SorlError
 
 __all__ = [
     "ROBOT",
@@ -48,11 +49,11 @@ INSTALL_HINT = "run scripts/install-torcs.sh (installs TORCS and builds the sorl
 SYSTEM_LIB_DIR = Path("/usr/lib/x86_64-linux-gnu/torcs")
 
 
-class TorcsNotInstalled(RuntimeError):
+class TorcsNotInstalled(SorlError, RuntimeError):
     """TORCS, its data, or the sorlbridge overlay is missing."""
 
 
-class TorcsLaunchError(RuntimeError):
+class TorcsLaunchError(SimulatorError):
     """``torcs-bin`` started but no SCR handshake followed."""
 
 
@@ -407,7 +408,7 @@ class TorcsLauncher:
             TorcsLaunchError: every attempt failed; the message holds TORCS's output.
         """
         self.stop()
-        errors = []
+        errors, reasons = [], []
         for attempt in range(self.attempts):
             proc = TorcsProcess(
                 self.install, self.race_file, self.local, self.port, self.reply_timeout_ms,
@@ -424,6 +425,7 @@ class TorcsLauncher:
                 if proc.proc.returncode == 2:  # sorlbridge: port in use / cannot bind
                     reason = f"port {self.port} in use"
                 errors.append(f"attempt {attempt + 1} on port {self.port}: {reason}\n{out}")
+                reasons.append(f"port {self.port}: {reason}")
                 self.failed_launches += 1
                 log.warning("TORCS launch failed on port %d: %s", self.port, reason)
                 if self.fixed_port is None:  # the port may be taken: move on
@@ -434,7 +436,11 @@ class TorcsLauncher:
             self.launches += 1
             self.process = proc
             return proc, client
-        raise TorcsLaunchError("TORCS did not start:\n" + "\n".join(errors))
+        # The first line stands alone (the CLI prints only it); TORCS's output follows.
+        raise TorcsLaunchError(
+            f"TORCS did not start in {self.attempts} attempts ({'; '.join(reasons)}); check the "
+            f"install with sorl torcs check, or {INSTALL_HINT}\n" + "\n".join(errors)
+        )
 
     def stop(self) -> None:
         """Kill the running race (if any) and wipe its results."""
