@@ -76,7 +76,7 @@ def test_deaths_at_every_launch_end_in_one_typed_error() -> None:
 def test_a_foreign_init_mid_race_does_not_take_over() -> None:
     env = TorcsLaneKeepingEnv(max_episode_steps=400)
     intruder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    intruder.settimeout(0.05)
+    intruder.setblocking(False)
     try:
         _, info = env.reset()
         answers = 0
@@ -86,15 +86,17 @@ def test_a_foreign_init_mid_race_does_not_take_over() -> None:
             _, _, term, trunc, info = env.step(pcontroller(info["sensors"]))
             assert not info.get("sim_failure"), (t, info)
             assert not term and not trunc, (t, info.get("termination"))
-            try:
+            with contextlib.suppress(BlockingIOError):
                 intruder.recvfrom(4096)
                 answers += 1
-            except TimeoutError:
-                pass
+        time.sleep(0.2)
+        with contextlib.suppress(BlockingIOError):
+            intruder.recvfrom(4096)
+            answers += 1
         assert answers == 0  # the intruder was neither identified nor sent observations
         assert info["steps"] == 300
         proc = env._proc
-        assert env._client.request_restart(timeout=2.0) == "restart"  # the robot's summary line
+        assert env._client.request_restart(timeout=2.0) == "***restart***"  # ends the race
         deadline = time.monotonic() + 10
         while proc.alive() and time.monotonic() < deadline:
             time.sleep(0.05)

@@ -54,6 +54,7 @@ struct Bridge {
     tTrack* track = nullptr;
     double angles[sorl::kNumRanges];
     bool identified = false;
+    long peer_heard_ms = 0;      // when the identified client last sent anything
     bool ended = false;          // race end requested by the robot (meta, timeouts, no client)
     bool restart_sent = false;   // ***restart*** already sent (meta 1)
     long step = 0;               // number of observations sent
@@ -85,6 +86,10 @@ void end_race(tCarElt* car, const char* why) {
     car->_state |= RM_CAR_STATE_FINISH;
 }
 
+bool same_addr(const sockaddr_in& a, const sockaddr_in& b) {
+    return a.sin_addr.s_addr == b.sin_addr.s_addr && a.sin_port == b.sin_port;
+}
+
 // Handles a datagram that is not an answer to the current step. Returns true if it was an init.
 bool handle_init(const char* buf, long n, const sockaddr_in& from) {
     if (!sorl::looks_like_init(buf, static_cast<size_t>(n))) return false;
@@ -93,19 +98,24 @@ bool handle_init(const char* buf, long n, const sockaddr_in& from) {
         note_garbled("malformed init", n);
         return true;
     }
+    if (g->identified && !same_addr(from, g->net.peer()) &&
+        sorl::monotonic_ms() - g->peer_heard_ms <= g->timeout_ms) {
+        // Any local socket could otherwise take the race from a client that is still talking
+        // (it would stop getting observations). A client that went silent past the timeout
+        // may be replaced: that is a client restarted on a new socket.
+        ++g->foreign;
+        return true;
+    }
     if (!g->identified) {
         std::memcpy(g->angles, angles, sizeof angles);
         g->identified = true;
     }
-    // A repeated init (the client's retry, or the client restarted on a new socket) is answered
-    // again and makes its sender the peer, but resets nothing.
+    // A repeated init (the client's retry, or a silent client restarted on a new socket) is
+    // answered again and makes its sender the peer, but resets nothing.
     g->net.set_peer(from);
+    g->peer_heard_ms = sorl::monotonic_ms();
     send_text("***identified***");
     return true;
-}
-
-bool same_addr(const sockaddr_in& a, const sockaddr_in& b) {
-    return a.sin_addr.s_addr == b.sin_addr.s_addr && a.sin_port == b.sin_port;
 }
 
 // Waits for the handshake (at most timeout_ms).
@@ -153,6 +163,7 @@ bool exchange(size_t len, Action* got) {
             ++g->foreign;  // not from the identified client: ignored
             continue;
         }
+        g->peer_heard_ms = sorl::monotonic_ms();
         Action a;
         if (!sorl::parse_action(g->rx, static_cast<size_t>(n), &a)) {
             note_garbled("malformed", n);
