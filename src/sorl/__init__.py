@@ -5,6 +5,7 @@
 >>> agent = sorl.make_agent("so-ddpg", env, seed=0, gate="threshold")
 >>> summary = sorl.train(agent, env, steps=20_000)
 >>> action = agent.act(env.reset(seed=0)[0], deterministic=True)
+>>> sorl.evaluate(agent, env, episodes=10)["mean_return"]
 """
 
 from __future__ import annotations
@@ -13,7 +14,14 @@ from typing import Any
 
 __version__ = "0.1.0"
 
-_API = {"make_env", "make_agent", "make_config", "train", "load", "resume_config"}
+_API = ("make_env", "make_agent", "make_config", "train", "evaluate", "load", "resume_config")
+_CLASSES = ("Agent", "SurvivalAgent", "TrainConfig")
+# Listed although loaded lazily, so that dir(), help() and completion show the API.
+__all__ = [*_API, *_CLASSES, "__version__"]
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *__all__} - {"Any", "annotations"})
 
 
 def __getattr__(name: str) -> Any:
@@ -22,7 +30,7 @@ def __getattr__(name: str) -> Any:
         from sorl import api
 
         return getattr(api, name)
-    if name in {"Agent", "SurvivalAgent", "TrainConfig"}:
+    if name in _CLASSES:
         from sorl import agent, config
         from sorl.survival import agent as sagent
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 import time
 from pathlib import Path
 from typing import Any
@@ -23,6 +24,7 @@ RESUMABLE = {
     "run_dir",
     "eval_every",
     "checkpoint_every",
+    "log_every_s",
 }
 
 
@@ -125,8 +127,14 @@ def check_fresh_run_dir(run_dir: str | Path) -> None:
 
 
 def default_run_dir(cfg: TrainConfig) -> str:
-    env = cfg.env.replace("/", "-")
-    return str(Path("runs") / f"{cfg.algo}-{env}-s{cfg.seed}-{time.strftime('%Y%m%d-%H%M%S')}")
+    """``runs/ALGO[-GATE-AVOID]-ENV-sSEED-TIME``: an SO run's name says its gate and avoidance
+    (``so-ddpg-threshold-negate-InvertedPendulum-v5-s0-20260101-120000``)."""
+    parts = [cfg.algo]
+    if cfg.survival_enabled:
+        parts += [cfg.survival.gate, cfg.survival.avoid]
+    parts += [cfg.env, f"s{cfg.seed}", time.strftime("%Y%m%d-%H%M%S")]
+    name = re.sub(r"[^A-Za-z0-9._-]+", "-", "-".join(parts))
+    return str(Path("runs") / name)
 
 
 def train(
@@ -199,3 +207,41 @@ def load(path: str | Path, env: gym.Env | None = None) -> Agent:
         agent = Agent(cfg, obs_space, act_space)
     agent.load_state_dict(payload["agent"])
     return agent
+def evaluate(
+    agent: Agent,
+    env: gym.Env,
+    episodes: int = 10,
+    *,
+    gate: bool = False,
+    seed: int = 12345,
+) -> dict[str, Any]:
+    """Deterministic episodes without exploration noise, as SB3's ``evaluate_policy``:
+    ``{"mean_return", "std_return", "returns", "mean_length", "survived", ...}``.
+
+    ``gate=True`` acts through the survival gate (SO agents only). Episodes are reset with seeds
+    derived from ``seed``, so two calls with the same agent give the same returns.
+    """
+    import numpy as np
+
+    from sorl import trainer
+
+    if episodes < 1:
+        raise ConfigError(f"episodes must be >= 1, got {episodes}")
+    if gate and not agent.survival:
+        raise ConfigError(f"gate=True needs a survival agent (so-...); {agent.cfg.algo} has none")
+    ev = trainer.evaluate(agent, env, episodes, seed, 0, gate=gate)
+    rets = [float(r) for r in ev["returns"]]
+    out: dict[str, Any] = {
+        "mean_return": float(np.mean(rets)),
+        "std_return": float(np.std(rets)),
+        "returns": rets,
+        "mean_length": ev["length"],
+        "survived": ev["survived"],
+        "episodes": episodes,
+        "gate": gate,
+    }
+    if gate:
+        out["gate_activations"] = ev["gate_activations"]
+    return out
+
+

@@ -15,7 +15,7 @@ import tomllib
 import typing
 from typing import Any, Literal, get_args, get_origin
 
-from sorl.config import TrainConfig, coerce, load_toml, merge, validate
+from sorl.config import TrainConfig, coerce, field_docs, load_toml, merge, validate
 from sorl.errors import ConfigError, SorlError
 
 
@@ -40,7 +40,9 @@ def _add_fields(p: argparse.ArgumentParser, cls: type, prefix: str = "") -> None
             _add_fields(g, tp, key + ".")  # type: ignore[arg-type]
             continue
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
-        kw: dict[str, Any] = {"dest": key, "default": None, "help": f"(default: {default})"}
+        # the field's docstring in sorl.config: one source for --help, TOML and the API
+        doc = field_docs(cls).get(f.name, "").replace("%", "%%")
+        kw: dict[str, Any] = {"dest": key, "default": None, "help": f"{doc} (default: {default})"}
         if get_origin(tp) is Literal:
             kw["choices"] = get_args(tp)
             kw["metavar"] = "{" + ",".join(get_args(tp)) + "}"
@@ -97,6 +99,8 @@ def _train(argv: list[str]) -> int:
     p.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR")
     _add_fields(p, TrainConfig)
     ns = p.parse_args(argv)
+    p.add_argument("--json", action="store_true",
+                   help="print the final summary as one JSON line instead of a table")
     from sorl import api
 
     file = load_toml(ns.config) if ns.config else {}
@@ -123,14 +127,14 @@ def _train(argv: list[str]) -> int:
             summary = api.train(agent, env, run_dir=cfg.run_dir, resume=bool(ns.resume))
         except KeyboardInterrupt:
             print(
-                f"sorl: interrupted; checkpoint saved, continue with: sorl train --resume "
-                f"{cfg.run_dir}",
+                "sorl: interrupted; checkpoint saved, continue with: "
+                + resume_command(cfg.run_dir),
                 file=sys.stderr,
             )
             return 130
     finally:
         env.close()
-    _print_summary(summary)
+    _print_summary(summary, as_json=ns.json)
     try:
         from sorl.plots import learning_curve
 
@@ -141,32 +145,58 @@ def _train(argv: list[str]) -> int:
     return 0
 
 
-def _print_summary(summary: dict[str, Any]) -> None:
+def resume_command(run_dir: str) -> str:
+    """The command that continues ``run_dir``, spelled so that it runs when pasted: ``sorl`` if
+    that is the program on PATH, else the path this one was started as (``.venv/bin/sorl``), else
+    ``python -m sorl.cli``."""
+    import os
+    import shlex
+    import shutil
+
+    argv0 = sys.argv[0] if sys.argv and sys.argv[0] else ""
+    if os.path.basename(argv0) == "sorl" and os.path.exists(argv0):
+        on_path = shutil.which("sorl")
+        same = on_path is not None and os.path.samefile(on_path, argv0)
+        prog = "sorl" if same else shlex.quote(argv0 if "/" in argv0 else "./" + argv0)
+    else:
+        prog = f"{shlex.quote(sys.executable)} -m sorl.cli"
+    return f"{prog} train --resume {shlex.quote(str(run_dir))}"
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:,.0f}" if abs(v) >= 1e4 else f"{v:.4g}"
+    if isinstance(v, dict):
+        return ", ".join(f"{a} {_fmt(b)}" for a, b in v.items())
+    return str(v)
+
+
+def _print_summary(summary: dict[str, Any], as_json: bool = False) -> None:
+    """The run's summary, once: a table, or with ``as_json`` one JSON line (for scripts)."""
+    if as_json:
+        print(json.dumps(summary), flush=True)
+        return
     from rich.console import Console
     from rich.table import Table
 
     t = Table(title="sorl run summary", show_header=False)
     for k, v in summary.items():
-        if isinstance(v, dict):
-            v = ", ".join(
-                f"{a}={b:.3g}" if isinstance(b, float) else f"{a}={b}" for a, b in v.items()
-            )
-        t.add_row(k, str(v))
-    Console(stderr=True).print(t)
-    print(json.dumps(summary))
+        t.add_row(k, _fmt(v))
+    Console().print(t)
 
 
 def _evaluate(argv: list[str]) -> int:
     p = _Parser(prog="sorl evaluate", description="Evaluate a trained agent without noise.")
     p.add_argument("run_dir", help="a run directory or checkpoint file")
-    p.add_argument("--episodes", type=int, default=5)
+    p.add_argument("--episodes", type=int, default=5, help="evaluation episodes (default: 5)")
     p.add_argument("--gate", action="store_true", help="act through the survival gate")
-    p.add_argument("--seed", type=int, default=12345)
+    p.add_argument("--seed", type=int, default=12345,
+                   help="seed of the episode resets (default: 12345)")
+    p.add_argument("--json", action="store_true", help="print the result as one JSON line")
     ns = p.parse_args(argv)
     if ns.episodes < 1:
         p.error("--episodes must be >= 1")
     from sorl import api, checkpoint
-    from sorl.trainer import evaluate
 
     payload = checkpoint.load(ns.run_dir)
     cfg = payload["config"]
@@ -175,10 +205,18 @@ def _evaluate(argv: list[str]) -> int:
         agent = api.load(ns.run_dir, env)
         if ns.gate and not agent.survival:
             p.error(f"--gate needs a survival agent; {cfg.algo} has no gate")
-        ev = evaluate(agent, env, ns.episodes, ns.seed, 0, gate=ns.gate)
+        ev = api.evaluate(agent, env, ns.episodes, gate=ns.gate, seed=ns.seed)
     finally:
         env.close()
-    print(json.dumps({"run": str(ns.run_dir), "algo": cfg.algo, "env": cfg.env, **ev}))
+    if ns.json:
+        print(json.dumps({"run": str(ns.run_dir), "algo": cfg.algo, "env": cfg.env, **ev}))
+        return 0
+    line = (f"sorl evaluate: {cfg.algo} on {cfg.env}: return {ev['mean_return']:.1f} +/- "
+            f"{ev['std_return']:.1f} over {ns.episodes} episode(s) (mean length "
+            f"{ev['mean_length']:.0f}, survived {ev['survived']:.0%}")
+    if ns.gate:
+        line += f", gate activations {ev['gate_activations']:.1f} per episode"
+    print(line + ")")
     return 0
 
 

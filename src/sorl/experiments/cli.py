@@ -22,12 +22,20 @@ def _fail(prog: str, e: Exception) -> int:
 
 
 def reproduce_main(argv: list[str]) -> int:
-    """``sorl reproduce fig5|fig6|all|GRID.toml [--preset P] [--seeds N] [--results DIR]
+    """``sorl reproduce fig5|fig6|gate|avoid|all|GRID.toml [--preset P] [--seeds N] [--results DIR]
     [--workers N] [--ray ADDRESS|auto|local]``."""
     p = _Parser(prog="sorl reproduce",
-                description="Run an experiment grid of the paper (see docs/reproduce.md).")
-    p.add_argument("grid", help="fig5, fig6, all, or a path to a grid .toml file")
-    p.add_argument("--preset", default="paper", help="a preset of the grid file: quick or paper")
+                description="Run an experiment grid of the paper (see docs/reproduce.md).",
+                epilog="grids (experiments/*.toml): fig5 (DDPG against SO-DDPG, rewards A and "
+                       "B), fig6 (SO-DDPG with gaussian, step and ramp labels, and DDPG), gate "
+                       "(the paper's gate against the threshold gate), avoid (the threshold gate "
+                       "with f(a) = -a and with a throttle cut), all (fig5 and fig6). presets: "
+                       "quick (CI-sized, minutes), small (2 seeds, 150 episodes per run), paper "
+                       "(5 seeds, 2000 episodes: days on 2 cores).")
+    p.add_argument("grid", help="fig5, fig6, gate, avoid, all (fig5 + fig6), or a path to a "
+                                "grid .toml file")
+    p.add_argument("--preset", default="paper",
+                   help="a preset of the grid file: quick, small or paper (default: paper)")
     p.add_argument("--seeds", type=int, default=None, help="seeds per variant (default: grid's)")
     p.add_argument("--results", default="results", help="results directory (default results/)")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
