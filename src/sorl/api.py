@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 import re
 import time
 from pathlib import Path
@@ -13,7 +14,7 @@ import gymnasium as gym
 from sorl import checkpoint
 from sorl.agent import Agent
 from sorl.config import ALGOS, TrainConfig, from_dict, load_toml, merge, to_dict, validate
-from sorl.errors import ConfigError, EnvError, ResumeError
+from sorl.errors import ConfigError, EnvError, ResumeError, SorlError
 
 # Settings that may change when a run is resumed: the budget and the bookkeeping.
 RESUMABLE = {
@@ -24,6 +25,7 @@ RESUMABLE = {
     "run_dir",
     "eval_every",
     "checkpoint_every",
+    "checkpoint_minutes",
     "log_every_s",
 }
 
@@ -49,6 +51,10 @@ def make_env(env_id: str, **kwargs: Any) -> gym.Env:
         raise EnvError(f"cannot make {env_id!r}: {e}") from None
     except TypeError as e:
         raise EnvError(f"bad keyword for {env_id!r}: {e}; check env_kwargs") from None
+    except SorlError:
+        raise
+    except ValueError as e:  # an env constructor refusing a value (reward="bogus")
+        raise EnvError(f"bad env_kwargs for {env_id!r}: {e}") from None
 
 
 def _nest(algo: str, kwargs: dict[str, Any]) -> dict[str, Any]:
@@ -80,10 +86,62 @@ def make_config(algo: str = "so-ddpg", **kwargs: Any) -> TrainConfig:
     return validate(merge(TrainConfig(algo=algo), _nest(algo, kwargs)))  # type: ignore[arg-type]
 
 
+def _available_memory() -> int | None:
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def check_for_env(cfg: TrainConfig, env: gym.Env) -> None:
+    """Refuse settings that do not fit ``env``'s spaces or this machine, before anything runs.
+
+    Raises:
+        ConfigError: an OU parameter of the wrong length, a brake dimension outside the action,
+            or replay buffers larger than the available memory.
+    """
+    from sorl.agent import check_spaces
+
+    obs_dim, act_dim = check_spaces(env.observation_space, env.action_space)
+    if cfg.base_algo == "ddpg":
+        for name in ("ou_theta", "ou_mu", "ou_sigma"):
+            v = getattr(cfg.ddpg, name)
+            if len(v) not in (1, act_dim):
+                raise ConfigError(
+                    f"ddpg.{name} has {len(v)} values but the action has {act_dim} "
+                    f"dimension(s); give 1 value (for all) or {act_dim}"
+                )
+    sc = cfg.survival
+    if cfg.survival_enabled and sc.avoid == "brake":
+        for name in ("brake_throttle_dims", "brake_dims"):
+            bad = [d for d in getattr(sc, name) if not -act_dim <= d < act_dim]
+            if bad:
+                raise ConfigError(
+                    f"survival.{name} {bad} is outside the {act_dim}-d action (indices 0.."
+                    f"{act_dim - 1}); set --survival.{name.replace('_', '-')} or choose "
+                    "another --survival.avoid"
+                )
+    # float32 replay rows: obs, act, reward, next_obs, done; the survival layer's: obs, act, label
+    need = cfg.algo_config.buffer_size * (2 * obs_dim + act_dim + 2) * 4
+    if cfg.survival_enabled:
+        need += sc.buffer_size * (obs_dim + act_dim + 1) * 4
+    avail = _available_memory()
+    if avail is not None and need > avail:
+        raise ConfigError(
+            f"the replay buffers need {need / 2**30:.3g} GiB but {avail / 2**30:.3g} GiB of "
+            f"memory is available; lower --{cfg.base_algo}.buffer-size"
+            + (" or --survival.buffer-size" if cfg.survival_enabled else "")
+        )
+
+
 def agent_from_config(
     cfg: TrainConfig, env: gym.Env, label: Any = None, avoid: Any = None
 ) -> Agent:
     validate(cfg)
+    check_for_env(cfg, env)
     if cfg.survival_enabled:
         from sorl.survival.agent import SurvivalAgent
 
@@ -123,6 +181,26 @@ def check_fresh_run_dir(run_dir: str | Path) -> None:
     if (rd / "config.toml").exists():
         raise ResumeError(
             f"{rd} already holds a run; resume it (--resume {rd}) or choose a new --run-dir"
+        )
+    check_run_dir_writable(rd)
+
+
+def check_run_dir_writable(run_dir: str | Path) -> None:
+    """Refuse a run directory that cannot be made (a file in the way, no permission) up front,
+    so that a run never starts only to fail on its first write."""
+    rd = Path(run_dir).absolute()
+    p = rd
+    while not p.exists():  # the nearest existing ancestor must be a writable directory
+        if p.is_symlink():
+            raise ConfigError(f"run_dir {run_dir}: {p} is a dangling link; choose another path")
+        p = p.parent
+    if not p.is_dir():
+        what = "is a file" if p == rd else f"has a file in the way ({p})"
+        raise ConfigError(f"run_dir {run_dir} {what}; choose a directory path for --run-dir")
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise ConfigError(
+            f"run_dir {run_dir} cannot be created or written ({p} is not writable); "
+            "choose another --run-dir"
         )
 
 
@@ -170,6 +248,7 @@ def train(
         raise ResumeError(
             f"{rd} already holds a run; resume it (--resume {rd}) or choose a new --run-dir"
         )
+    check_run_dir_writable(rd)
     agent.cfg = cfg
     return trainer.run(agent, env, rd, resume=resume, eval_env=eval_env)
 

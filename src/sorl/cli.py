@@ -12,11 +12,13 @@ import dataclasses
 import json
 import sys
 import tomllib
+import traceback
 import typing
+from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
 
 from sorl.config import TrainConfig, coerce, field_docs, load_toml, merge, validate
-from sorl.errors import ConfigError, SorlError
+from sorl.errors import ConfigError, NonFiniteLossError, SorlError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -97,20 +99,32 @@ def _train(argv: list[str]) -> int:
     p = _Parser(prog="sorl train", description="Train an agent (any Gymnasium Box-action env).")
     p.add_argument("--config", help="TOML file of settings (command-line options win)")
     p.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR")
-    _add_fields(p, TrainConfig)
-    ns = p.parse_args(argv)
     p.add_argument("--json", action="store_true",
                    help="print the final summary as one JSON line instead of a table")
-    from sorl import api
+    _add_fields(p, TrainConfig)
+    p._option_string_actions["--episodes"].help = (
+        "stop after N episodes (default: 0, no limit); given without --steps (here or in "
+        "--config), it lifts the step limit too (--steps 0), as sorl.train(episodes=N) does"
+    )
+    ns = p.parse_args(argv)
+    from sorl import api, checkpoint
+    from sorl.trainer import CKPT
 
     file = load_toml(ns.config) if ns.config else {}
     over = _overrides(ns)
+    if ("episodes" in over or "episodes" in file) and "steps" not in over and "steps" not in file:
+        # An episode budget alone would otherwise still stop at the default 50,000 steps.
+        over["steps"] = 0
     if ns.resume:
         merged: dict[str, Any] = {}
         for src in (file, over):
             for k, v in src.items():
                 merged[k] = {**merged.get(k, {}), **v} if isinstance(v, dict) else v
         cfg = api.resume_config(ns.resume, merged)
+        ckpt = Path(cfg.run_dir) / CKPT
+        if ckpt.exists():
+            # A corrupt checkpoint is refused here, before the "training ..." line.
+            checkpoint.load(ckpt)
     else:
         cfg = validate(merge(merge(TrainConfig(), file) if file else TrainConfig(), over))
         if not cfg.run_dir:
@@ -132,6 +146,8 @@ def _train(argv: list[str]) -> int:
                 file=sys.stderr,
             )
             return 130
+        except Exception as e:
+            return _died(e, cfg.run_dir)
     finally:
         env.close()
     _print_summary(summary, as_json=ns.json)
@@ -143,6 +159,22 @@ def _train(argv: list[str]) -> int:
     except Exception as e:  # a plot must never fail a finished run
         print(f"sorl: could not draw the learning curve ({e})", file=sys.stderr)
     return 0
+
+
+def _died(e: Exception, run_dir: str) -> int:
+    """One line on why a run stopped and how to continue it: exit 2, or 1 (and a traceback)
+    for an error that is not one of sorl's own (a bug to report)."""
+    from sorl.trainer import CKPT
+
+    lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
+    why = lines[0] if lines else type(e).__name__
+    if not isinstance(e, SorlError):
+        traceback.print_exception(e)
+        why = f"{type(e).__name__}: {why}"
+    if (Path(run_dir) / CKPT).exists() and not isinstance(e, NonFiniteLossError):
+        why += f"; the checkpoint is kept, continue with: sorl train --resume {run_dir}"
+    print(f"sorl train: error: {why}", file=sys.stderr)
+    return 2 if isinstance(e, SorlError) else 1
 
 
 def resume_command(run_dir: str) -> str:

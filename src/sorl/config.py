@@ -186,6 +186,8 @@ class TrainConfig:
     """Episodes per evaluation."""
     checkpoint_every: int = 10
     """Write checkpoints/latest.pkl every this many episodes (and always at the end, on Ctrl-C)."""
+    checkpoint_minutes: float = 10.0
+    """Also checkpoint at the first episode end this many minutes after the last one (0: off)."""
     stop_after_evals: int = 0
     """Stop once this many consecutive evaluations survived with stop_return or more (0: never)."""
     stop_return: float = math.inf
@@ -344,6 +346,9 @@ def to_dict(cfg: Any) -> dict[str, Any]:
     return conv(cfg)
 
 
+_SEED_MAX = 2**32 - 1  # NumPy's PCG64 takes more, but JAX keys and env seeds are 32-bit
+
+
 def validate(cfg: TrainConfig) -> TrainConfig:
     """Check ranges that the types cannot express; return ``cfg`` unchanged."""
     if cfg.algo not in ALGOS:
@@ -362,6 +367,21 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     for name, v in nonneg.items():
         if v < 0:
             raise ConfigError(f"{name} must be >= 0, got {v}; pass a non-negative number")
+    if cfg.seed > _SEED_MAX:
+        raise ConfigError(f"seed must be <= {_SEED_MAX} (it seeds 32-bit RNGs), got {cfg.seed}")
+    if not (cfg.checkpoint_minutes >= 0 and math.isfinite(cfg.checkpoint_minutes)):
+        raise ConfigError(f"checkpoint_minutes must be >= 0 (0: off), got {cfg.checkpoint_minutes}")
+    if cfg.eval_every > 0 and cfg.eval_episodes < 1:
+        raise ConfigError(
+            "eval_episodes must be >= 1 while evaluations are on; pass --eval-episodes N or "
+            "--eval-every 0 to turn them off"
+        )
+    for name in ("exploration_noise", "noise_clip", "target_noise"):
+        v = getattr(cfg.td3, name)
+        if not (v >= 0 and math.isfinite(v)):
+            raise ConfigError(f"td3.{name} must be a number >= 0, got {v}")
+    if not (cfg.sac.init_alpha > 0 and math.isfinite(cfg.sac.init_alpha)):
+        raise ConfigError(f"sac.init_alpha must be a positive number, got {cfg.sac.init_alpha}")
     if not cfg.log_every_s >= 0:
         raise ConfigError(f"log_every_s must be >= 0 seconds, got {cfg.log_every_s}")
     if cfg.steps == 0 and cfg.episodes == 0:
@@ -400,6 +420,14 @@ def load_toml(path: str | Path) -> dict[str, Any]:
             return tomllib.load(f)
     except FileNotFoundError:
         raise ConfigError(f"config file {p} not found; check the path") from None
+    except IsADirectoryError:
+        raise ConfigError(f"config file {p} is a directory; name a .toml file") from None
+    except OSError as e:
+        raise ConfigError(f"cannot read config file {p} ({e.strerror}); check it") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(
+            f"config file {p} is not UTF-8 text (byte {e.start}); save it as UTF-8"
+        ) from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"config file {p} is not valid TOML ({e}); fix the syntax") from None
 

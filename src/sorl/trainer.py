@@ -57,6 +57,7 @@ def evaluate(
     from sorl.survival.agent import GateMemory
 
     rets, lens, survived, fired = [], [], [], []
+    failures: list[str] = []  # sim_failure of the episodes the simulator cut short
     for k in range(episodes):
         obs, _ = env.reset(seed=episode_seed(seed, index * 1000 + k, stream=1))
         mem = GateMemory()
@@ -77,6 +78,8 @@ def evaluate(
         rets.append(ret)
         lens.append(n)
         survived.append(bool(trunc and not term and not info.get("sim_failure")))
+        if info.get("sim_failure"):
+            failures.append(str(info["sim_failure"]))
         fired.append(f)
     return {
         "return": float(np.mean(rets)),
@@ -84,6 +87,7 @@ def evaluate(
         "survived": float(np.mean(survived)),
         "gate_activations": float(np.mean(fired)),
         "returns": rets,
+        "sim_failures": failures,
     }
 
 
@@ -146,6 +150,7 @@ def run(
 
     bar = _ProgressBar(cfg, prog)
     t0 = time.perf_counter() - prog.wall_s
+    saved_at = time.monotonic()
     last_eval: dict[str, Any] | None = None
     try:
         while _budget_left(cfg, prog) and not prog.done:
@@ -177,8 +182,13 @@ def run(
                 last_eval = _eval(agent, eval_env, cfg, prog, evals_log, scalars)
             prog.wall_s = time.perf_counter() - t0
             bar.update(rec, last_eval)
-            if cfg.checkpoint_every and prog.episode % cfg.checkpoint_every == 0:
+            due = cfg.checkpoint_every and prog.episode % cfg.checkpoint_every == 0
+            # Long episodes on preemptible machines: a kill costs at most this much work.
+            minutes = cfg.checkpoint_minutes
+            late = minutes and time.monotonic() - saved_at >= 60 * minutes
+            if due or late:
                 save()
+                saved_at = time.monotonic()
         if not prog.stop_reason:
             prog.stop_reason = "budget"
         prog.done = True
@@ -190,6 +200,22 @@ def run(
         scalars.close()
         episodes_log.close()
         evals_log.close()
+        raise
+    except NonFiniteLossError:
+        raise  # the agent's state is poisoned: the last good checkpoint stays as it is
+    except Exception as e:
+        # Whatever killed the run (a simulator that cannot be restarted, a full disk, a bug),
+        # the work done so far is kept: the state is consistent, as at an interruption.
+        prog.wall_s = time.perf_counter() - t0
+        try:
+            save()
+        except Exception as save_error:
+            e.add_note(f"sorl: the checkpoint could not be written either ({save_error})")
+        for closable in (bar, scalars, episodes_log, evals_log):
+            try:  # noqa: SIM105 -- the first error is the one to report
+                closable.close()
+            except Exception:
+                pass
         raise
     finally:
         bar.close()
@@ -268,6 +294,11 @@ def _episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress,
     except KeyboardInterrupt:
         agent.end_episode(False, False, {"sim_failure": "interrupted"})
         return {"interrupted": True}
+    except Exception:
+        # Closed like an interrupted episode, so that the checkpoint written on the way out
+        # holds a consistent agent.
+        agent.end_episode(False, False, {"sim_failure": "error"})
+        raise
     stats = agent.end_episode(bool(term), bool(trunc), info)
     if trace is not None and run_dir is not None:
         trace.save(run_dir / "traces" / f"episode-{prog.episode:06d}.npz")
@@ -299,6 +330,7 @@ def _eval(
         "eval_length": ev["length"],
         "eval_survived": ev["survived"],
     }
+    failures = list(ev["sim_failures"])
     if agent.survival:
         evg = evaluate(agent, env, cfg.eval_episodes, cfg.seed, prog.evals, gate=True)
         rec.update(
@@ -309,6 +341,10 @@ def _eval(
                 "eval_gate_activations": evg["gate_activations"],
             }
         )
+        failures += evg["sim_failures"]
+    if failures:
+        # A partial return is not the agent's: readers must be able to drop this evaluation.
+        rec["sim_failure"] = ",".join(failures)
     prog.evals += 1
     prog.eval_lines += 1
     log.write(rec)
@@ -317,7 +353,7 @@ def _eval(
     if agent.survival:
         scalars.add("eval/return_gated", rec["eval_return_gated"], prog.step)
     if cfg.stop_after_evals:
-        ok = ev["return"] >= cfg.stop_return and ev["survived"] >= 1.0
+        ok = ev["return"] >= cfg.stop_return and ev["survived"] >= 1.0 and not failures
         prog.good_evals = prog.good_evals + 1 if ok else 0
         if prog.good_evals >= cfg.stop_after_evals:
             prog.done = True
