@@ -5,7 +5,10 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import sys
 import time
+from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +19,7 @@ from sorl import checkpoint
 from sorl.agent import Agent
 from sorl.config import dump_toml
 from sorl.errors import EnvError, NonFiniteLossError
-from sorl.runlog import JsonLines, Scalars
+from sorl.runlog import CsvLog, JsonLines, Scalars, read_jsonl
 
 CKPT = Path("checkpoints") / "latest.pkl"
 
@@ -33,6 +36,13 @@ class Progress:
     wall_s: float = 0.0
     done: bool = False
     stop_reason: str = ""
+    # The last evaluation (without per-episode returns): a resumed run's summary keeps it.
+    last_eval: dict[str, Any] | None = None
+    # The survival layer's signal over the whole run, for the summary and the status lines.
+    gate_total: int = 0
+    gate_episodes: int = 0
+    danger_sum: float = 0.0
+    danger_episodes: int = 0
 
 
 def episode_seed(seed: int, episode: int, stream: int = 0) -> int:
@@ -57,7 +67,6 @@ def evaluate(
     from sorl.survival.agent import GateMemory
 
     rets, lens, survived, fired = [], [], [], []
-    failures: list[str] = []  # sim_failure of the episodes the simulator cut short
     for k in range(episodes):
         obs, _ = env.reset(seed=episode_seed(seed, index * 1000 + k, stream=1))
         mem = GateMemory()
@@ -78,8 +87,6 @@ def evaluate(
         rets.append(ret)
         lens.append(n)
         survived.append(bool(trunc and not term and not info.get("sim_failure")))
-        if info.get("sim_failure"):
-            failures.append(str(info["sim_failure"]))
         fired.append(f)
     return {
         "return": float(np.mean(rets)),
@@ -87,8 +94,41 @@ def evaluate(
         "survived": float(np.mean(survived)),
         "gate_activations": float(np.mean(fired)),
         "returns": rets,
-        "sim_failures": failures,
     }
+
+
+def _count_gate(prog: Progress, rec: dict[str, Any]) -> None:
+    fired = int(rec.get("gate_activations") or 0)
+    prog.gate_total += fired
+    prog.gate_episodes += fired > 0
+    if rec.get("mean_danger") is not None and math.isfinite(rec["mean_danger"]):
+        prog.danger_sum += float(rec["mean_danger"])
+        prog.danger_episodes += 1
+
+
+def _gate_summary(prog: Progress) -> dict[str, Any]:
+    """The survival layer's signal over the run: how often the gate fired, and where."""
+    return {
+        "gate_activations": prog.gate_total,
+        "gate_episodes": prog.gate_episodes,
+        "mean_danger": round(prog.danger_sum / prog.danger_episodes, 4)
+        if prog.danger_episodes
+        else None,
+    }
+
+
+def _last_eval_from_log(path: Path) -> dict[str, Any] | None:
+    """The last evaluation of a run whose checkpoint predates ``Progress.last_eval``."""
+    rows = read_jsonl(path)
+    if not rows:
+        return None
+    r = rows[-1]
+    out = {"return": r.get("eval_return"), "length": r.get("eval_length"),
+           "survived": r.get("eval_survived")}
+    if "eval_return_gated" in r:
+        out["return_gated"] = r["eval_return_gated"]
+        out["gate_activations_gated"] = r.get("eval_gate_activations")
+    return out
 
 
 def _budget_left(cfg: Any, prog: Progress) -> bool:
@@ -123,9 +163,13 @@ def run(
         payload = checkpoint.load(ckpt)
         agent.load_state_dict(payload["agent"])
         prog = Progress(**payload["progress"])
-        prog.done = False
+        if prog.stop_reason != "converged":
+            # the budget may have grown; "interrupted" is no longer true once it continues
+            prog.done, prog.stop_reason = False, ""
         episodes_log.truncate(prog.episode)
         evals_log.truncate(prog.eval_lines)
+        if prog.last_eval is None and prog.eval_lines:
+            prog.last_eval = _last_eval_from_log(evals_log.path)
     else:
         episodes_log.truncate(0)
         evals_log.truncate(0)
@@ -138,6 +182,7 @@ def run(
     def save() -> None:
         episodes_log.sync()
         evals_log.sync()
+        bar.sync()
         checkpoint.save(
             ckpt,
             {
@@ -148,13 +193,12 @@ def run(
             },
         )
 
-    bar = _ProgressBar(cfg, prog)
+    bar = _Monitor(cfg, prog, rd, agent.survival, resume)
     t0 = time.perf_counter() - prog.wall_s
-    saved_at = time.monotonic()
-    last_eval: dict[str, Any] | None = None
+    last_eval: dict[str, Any] | None = prog.last_eval
     try:
         while _budget_left(cfg, prog) and not prog.done:
-            rec = _episode(agent, env, cfg, prog, rd)
+            rec = _episode(agent, env, cfg, prog, rd, bar.tick)
             if rec.pop("interrupted", False):
                 raise KeyboardInterrupt
             losses = agent.losses()
@@ -168,6 +212,7 @@ def run(
             prog.episode += 1
             rec["wall_s"] = round(time.perf_counter() - t0, 3)
             episodes_log.write(rec)
+            _count_gate(prog, rec)
             for k in (
                 "return",
                 "length",
@@ -178,17 +223,19 @@ def run(
                 "actor_loss",
             ):
                 scalars.add(f"train/{k}", rec.get(k), prog.step)
+            scalars.add("time/steps_per_s", bar.steps_per_s(prog), prog.step)
             if cfg.eval_every and prog.episode % cfg.eval_every == 0:
                 last_eval = _eval(agent, eval_env, cfg, prog, evals_log, scalars)
+                # the ungated evaluation's gate_activations is 0 by construction
+                prog.last_eval = {
+                    k: v
+                    for k, v in last_eval.items()
+                    if k not in ("returns", "sim_failures", "gate_activations")
+                }
             prog.wall_s = time.perf_counter() - t0
-            bar.update(rec, last_eval)
-            due = cfg.checkpoint_every and prog.episode % cfg.checkpoint_every == 0
-            # Long episodes on preemptible machines: a kill costs at most this much work.
-            minutes = cfg.checkpoint_minutes
-            late = minutes and time.monotonic() - saved_at >= 60 * minutes
-            if due or late:
+            bar.update(rec, last_eval, prog)
+            if cfg.checkpoint_every and prog.episode % cfg.checkpoint_every == 0:
                 save()
-                saved_at = time.monotonic()
         if not prog.stop_reason:
             prog.stop_reason = "budget"
         prog.done = True
@@ -200,22 +247,6 @@ def run(
         scalars.close()
         episodes_log.close()
         evals_log.close()
-        raise
-    except NonFiniteLossError:
-        raise  # the agent's state is poisoned: the last good checkpoint stays as it is
-    except Exception as e:
-        # Whatever killed the run (a simulator that cannot be restarted, a full disk, a bug),
-        # the work done so far is kept: the state is consistent, as at an interruption.
-        prog.wall_s = time.perf_counter() - t0
-        try:
-            save()
-        except Exception as save_error:
-            e.add_note(f"sorl: the checkpoint could not be written either ({save_error})")
-        for closable in (bar, scalars, episodes_log, evals_log):
-            try:  # noqa: SIM105 -- the first error is the one to report
-                closable.close()
-            except Exception:
-                pass
         raise
     finally:
         bar.close()
@@ -234,10 +265,10 @@ def run(
         "updates": agent.updates,
         "wall_s": round(prog.wall_s, 2),
         "stop_reason": prog.stop_reason,
-        "last_eval": None
-        if last_eval is None
-        else {k: v for k, v in last_eval.items() if k != "returns"},
+        "last_eval": prog.last_eval,
     }
+    if agent.survival:
+        summary.update(_gate_summary(prog))
     checkpoint.write_bytes_atomic(
         rd / "summary.json", (json.dumps(summary, indent=2) + "\n").encode()
     )
@@ -268,7 +299,8 @@ class _Trace:
 
 
 def _episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress,
-             run_dir: Path | None = None) -> dict[str, Any]:
+             run_dir: Path | None = None,
+             tick: Callable[[Progress], None] | None = None) -> dict[str, Any]:
     obs, _ = env.reset(seed=episode_seed(cfg.seed, prog.episode))
     obs = _check_obs(obs, "after reset")
     agent.begin_episode()
@@ -289,16 +321,13 @@ def _episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress,
             n += 1
             prog.step += 1
             obs = next_obs
+            if tick is not None and not prog.step & 255:
+                tick(prog)  # a status line is due even within a long episode
             if term or trunc or (cfg.steps and prog.step >= cfg.steps):
                 break
     except KeyboardInterrupt:
         agent.end_episode(False, False, {"sim_failure": "interrupted"})
         return {"interrupted": True}
-    except Exception:
-        # Closed like an interrupted episode, so that the checkpoint written on the way out
-        # holds a consistent agent.
-        agent.end_episode(False, False, {"sim_failure": "error"})
-        raise
     stats = agent.end_episode(bool(term), bool(trunc), info)
     if trace is not None and run_dir is not None:
         trace.save(run_dir / "traces" / f"episode-{prog.episode:06d}.npz")
@@ -330,7 +359,6 @@ def _eval(
         "eval_length": ev["length"],
         "eval_survived": ev["survived"],
     }
-    failures = list(ev["sim_failures"])
     if agent.survival:
         evg = evaluate(agent, env, cfg.eval_episodes, cfg.seed, prog.evals, gate=True)
         rec.update(
@@ -341,10 +369,9 @@ def _eval(
                 "eval_gate_activations": evg["gate_activations"],
             }
         )
-        failures += evg["sim_failures"]
-    if failures:
-        # A partial return is not the agent's: readers must be able to drop this evaluation.
-        rec["sim_failure"] = ",".join(failures)
+    if agent.survival:
+        ev = {**ev, "return_gated": evg["return"],
+              "gate_activations_gated": evg["gate_activations"]}
     prog.evals += 1
     prog.eval_lines += 1
     log.write(rec)
@@ -353,7 +380,7 @@ def _eval(
     if agent.survival:
         scalars.add("eval/return_gated", rec["eval_return_gated"], prog.step)
     if cfg.stop_after_evals:
-        ok = ev["return"] >= cfg.stop_return and ev["survived"] >= 1.0 and not failures
+        ok = ev["return"] >= cfg.stop_return and ev["survived"] >= 1.0
         prog.good_evals = prog.good_evals + 1 if ok else 0
         if prog.good_evals >= cfg.stop_after_evals:
             prog.done = True
@@ -361,48 +388,140 @@ def _eval(
     return ev
 
 
-class _ProgressBar:
-    """A rich progress bar over the step (or episode) budget."""
+CSV_COLUMNS = (
+    "episode", "step", "wall_s", "steps_per_s", "return", "length", "terminated", "truncated",
+    "gate_activations", "mean_danger", "critic_loss", "actor_loss", "danger_loss",
+    "eval_return", "eval_return_gated",
+)  # fmt: skip
 
-    def __init__(self, cfg: Any, prog: Progress):
-        self._p = None
-        if not cfg.progress:
-            return
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
 
-        self._by_steps = bool(cfg.steps)
-        total = cfg.steps if cfg.steps else cfg.episodes
-        self._p = Progress(
-            TextColumn(f"[bold]{cfg.algo}[/] {cfg.env} s{cfg.seed}"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TimeElapsedColumn(),
-            TimeRemainingColumn(),
-            TextColumn("{task.fields[info]}"),
-            transient=False,
-        )
-        self._p.start()
-        done = prog.step if self._by_steps else prog.episode
-        self._task = self._p.add_task("train", total=total, completed=done, info="")
+def _clock(s: float) -> str:
+    s = int(max(s, 0))
+    h, m = divmod(s // 60, 60)
+    return f"{h}:{m:02d}:{s % 60:02d}" if h else f"{m}:{s % 60:02d}"
 
-    def update(self, rec: dict[str, Any], ev: dict[str, Any] | None) -> None:
-        if self._p is None:
-            return
-        info = f"ep {rec['episode'] + 1} ret {rec['return']:.1f} len {rec['length']}"
-        if ev is not None:
-            info += f" | eval {ev['return']:.1f}"
-        self._p.update(
-            self._task, completed=rec["step"] if self._by_steps else rec["episode"] + 1, info=info
-        )
+
+class _Monitor:
+    """What someone watching a run sees, by steps (episode lengths vary ten-fold): a rich bar
+    on a terminal; otherwise a plain status line at the first episode end, then at least every
+    ``log_every_s`` and at the end (as SB3's ``verbose=1`` does for logs and schedulers). Also
+    ``progress.csv``, one row per episode."""
+
+    def __init__(self, cfg: Any, prog: Progress, rd: Path, survival: bool, resume: bool):
+        self.cfg, self.survival = cfg, survival
+        self._t0, self._step0 = time.perf_counter(), prog.step
+        self._returns: deque[float] = deque(maxlen=10)
+        self._last_line = -math.inf
+        self._lined_step = -1
+        self._evals_seen = prog.evals
+        self._rec: dict[str, Any] | None = None
+        self._ev: dict[str, Any] | None = prog.last_eval
+        self._prog = prog
+        self.csv: CsvLog | None = CsvLog(rd / "progress.csv", CSV_COLUMNS)
+        self.csv.truncate(prog.episode if resume else 0)
+        self._p: Any = None
+        self._plain = False
+        if cfg.progress and sys.stdout.isatty():
+            from rich.progress import BarColumn, Progress, TextColumn
+
+            self._p = Progress(
+                TextColumn(f"[bold]{cfg.algo}[/] {cfg.env} s{cfg.seed}"),
+                BarColumn(),
+                TextColumn("{task.fields[info]}"),
+                transient=False,
+            )
+            self._p.start()
+            total = self._total(prog)
+            self._task = self._p.add_task(
+                "train", total=total, completed=prog.step, info=self._status(prog, bar=True)
+            )
+        else:
+            self._plain = cfg.log_every_s > 0
+
+    # -- arithmetic ----------------------------------------------------------------------------
+    def steps_per_s(self, prog: Progress) -> float:
+        """Environment steps per second of this session (a resumed run counts from the resume)."""
+        dt = time.perf_counter() - self._t0
+        return (prog.step - self._step0) / dt if dt > 0 else 0.0
+
+    def _total(self, prog: Progress) -> int | None:
+        """The step at which the run will stop: the step budget, or, under an episode budget,
+        the mean episode length so far times the episodes (whichever comes first)."""
+        cfg = self.cfg
+        est = None
+        if cfg.episodes and prog.episode:
+            est = round(prog.step / prog.episode * cfg.episodes)
+        if cfg.steps:
+            return min(cfg.steps, est) if est else cfg.steps
+        return est
+
+    def _status(self, prog: Progress, bar: bool = False) -> str:
+        total = self._total(prog)
+        rate = self.steps_per_s(prog)
+        ep = f"episode {prog.episode}" + (f"/{self.cfg.episodes}" if self.cfg.episodes else "")
+        parts = [f"step {prog.step:,}" + (f"/{total:,}" if total and not bar else ""),
+                 f"{rate:,.0f} steps/s", ep]
+        rec = self._rec
+        if rec is not None:
+            mean = sum(self._returns) / len(self._returns)
+            parts.append(f"return {rec['return']:.1f} (mean of last {len(self._returns)}: "
+                         f"{mean:.1f})")
+            if self.survival:
+                d = rec.get("mean_danger")
+                parts.append(f"gate {rec.get('gate_activations', 0)} (total {prog.gate_total} "
+                             f"in {prog.gate_episodes} episodes)")
+                parts.append("danger " + ("-" if d is None else f"{d:.3f}"))
+        if self._ev is not None:
+            ev = f"eval {self._ev['return']:.1f}"
+            if self._ev.get("return_gated") is not None:
+                ev += f" gated {self._ev['return_gated']:.1f}"
+            parts.append(ev)
+        left = None if total is None or rate <= 0 else max(total - prog.step, 0) / rate
+        parts.append(f"elapsed {_clock(prog.wall_s)}"
+                     + ("" if left is None else f" eta {_clock(left)}"))
+        return " | ".join(parts)
+
+    # -- events --------------------------------------------------------------------------------
+    def _line(self, prog: Progress) -> None:
+        self._last_line, self._lined_step = time.perf_counter(), prog.step
+        print(f"sorl: {self._status(prog)}", flush=True)
+
+    def tick(self, prog: Progress) -> None:
+        """Within an episode: a status line if one is due (plain output only)."""
+        if self._plain and time.perf_counter() - self._last_line >= self.cfg.log_every_s:
+            self._line(prog)
+
+    def update(self, rec: dict[str, Any], ev: dict[str, Any] | None, prog: Progress) -> None:
+        """After an episode (and its evaluation, if one was due)."""
+        self._rec, self._ev, self._prog = rec, ev, prog
+        self._returns.append(float(rec["return"]))
+        new_eval = prog.evals != self._evals_seen
+        self._evals_seen = prog.evals
+        if self.csv is not None:
+            row = {**rec, "steps_per_s": round(self.steps_per_s(prog), 2)}
+            if new_eval and ev is not None:
+                row["eval_return"] = ev["return"]
+                row["eval_return_gated"] = ev.get("return_gated")
+            self.csv.write(row)
+        if self._p is not None:
+            self._p.update(self._task, completed=prog.step, total=self._total(prog),
+                           info=self._status(prog, bar=True))
+        elif self._plain and (
+            time.perf_counter() - self._last_line >= self.cfg.log_every_s or self._lined_step < 0
+        ):
+            self._line(prog)
+
+    def sync(self) -> None:
+        if self.csv is not None:
+            self.csv.sync()
 
     def close(self) -> None:
         if self._p is not None:
             self._p.stop()
             self._p = None
+        if self._plain and self._lined_step not in (-1, self._prog.step):
+            self._line(self._prog)  # where the run stopped
+        self._plain = False
+        if self.csv is not None:
+            self.csv.close()
+            self.csv = None

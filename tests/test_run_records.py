@@ -1,0 +1,106 @@
+"""What a user reads about a run stays true: after an interruption and a resume, after resuming
+a finished run, and in the plain status lines written when stdout is not a terminal."""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import pytest
+
+import sorl
+from sorl.runlog import read_jsonl
+
+from .conftest import SMALL
+
+
+class InterruptAt(gym.Wrapper):
+    """Raises KeyboardInterrupt (a Ctrl-C) at total step ``k``."""
+
+    def __init__(self, env: gym.Env, k: int):
+        super().__init__(env)
+        self.k, self.t = k, 0
+
+    def step(self, a):  # type: ignore[no-untyped-def]
+        self.t += 1
+        if self.t == self.k:
+            raise KeyboardInterrupt
+        return self.env.step(a)
+
+
+def _agent(env: gym.Env) -> sorl.Agent:
+    return sorl.make_agent(
+        "so-ddpg", env, seed=1, **SMALL, warmup_steps=100, eval_every=5, checkpoint_every=5,
+        gate="threshold",
+    )
+
+
+def test_resumed_run_says_how_it_ended_and_keeps_its_last_eval(tmp_path: Path):
+    rd = tmp_path / "run"
+    env = InterruptAt(gym.make("InvertedPendulum-v5"), 400)
+    with pytest.raises(KeyboardInterrupt):
+        sorl.train(_agent(env), env, episodes=30, run_dir=rd, progress=False)
+    env.close()
+    assert not (rd / "summary.json").exists()
+
+    env = gym.make("InvertedPendulum-v5")
+    summary = sorl.train(_agent(env), env, episodes=30, run_dir=rd, resume=True, progress=False)
+    assert summary["stop_reason"] == "budget" and summary["episodes"] == 30
+    on_disk = json.loads((rd / "summary.json").read_text())
+    assert on_disk["stop_reason"] == "budget"
+    last = read_jsonl(rd / "evals.jsonl")[-1]
+    assert on_disk["last_eval"]["return"] == last["eval_return"]
+    assert on_disk["last_eval"]["return_gated"] == last["eval_return_gated"]
+    assert on_disk["gate_activations"] == sum(
+        e["gate_activations"] for e in read_jsonl(rd / "episodes.jsonl")
+    )
+    with (rd / "progress.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["episode"]) for r in rows] == list(range(30))
+
+    # resuming the finished run: nothing to do, nothing rewritten wrongly, no empty event file
+    events = sorted((rd / "tb").iterdir())
+    again = sorl.train(_agent(env), env, episodes=30, run_dir=rd, resume=True, progress=False)
+    env.close()
+    assert json.loads((rd / "summary.json").read_text()) == {**on_disk, "wall_s": again["wall_s"]}
+    assert again["last_eval"] == on_disk["last_eval"]
+    assert sorted((rd / "tb").iterdir()) == events
+
+
+def test_plain_status_lines_when_stdout_is_a_pipe(tmp_path: Path):
+    rd = tmp_path / "run"
+    argv = [
+        sys.executable, "-m", "sorl.cli", "train", "--algo", "so-ddpg", "--seed", "3",
+        "--steps", "2500", "--warmup-steps", "200", "--eval-every", "10",
+        "--ddpg.actor-hidden", "32", "32", "--ddpg.critic-hidden", "32", "32",
+        "--survival.hidden", "16", "--survival.gate", "threshold", "--log-every-s", "1",
+        "--run-dir", str(rd),
+    ]  # fmt: skip
+    p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    stamped = []
+    assert p.stdout is not None
+    for line in p.stdout:
+        stamped.append((time.monotonic(), line.rstrip("\n")))
+    err = p.stderr.read() if p.stderr else ""
+    assert p.wait(timeout=300) == 0, err
+    status = [(t, ln) for t, ln in stamped if ln.startswith("sorl: step ")]
+    assert len(status) >= 3, stamped
+    for _, ln in status:
+        for word in ("steps/s", "episode", "return", "gate", "danger", "eta"):
+            assert word in ln, (word, ln)
+        assert "\x1b" not in ln and "━" not in ln  # no terminal codes, no bar
+    assert status[-1][1].startswith("sorl: step 2,500/2,500")
+    assert any("eval" in ln for _, ln in status)
+    # a line at least every log_every_s (one step may hold it back: the first update compiles)
+    gaps = [b - a for (a, _), (b, _) in itertools.pairwise(status)]
+    assert max(gaps) < 1 + 20, gaps
+    # the summary once, as a table: no JSON copy
+    text = "\n".join(ln for _, ln in stamped)
+    assert "sorl run summary" in text and "gate_activations" in text
+    assert not any(ln.startswith("{") for _, ln in stamped)
