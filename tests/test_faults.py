@@ -184,7 +184,7 @@ def test_bad_files_and_run_dirs(capsys, tmp_path):
         err = _one_line(capsys, [*argv, "--run-dir", str(rd)])
         assert len(err.splitlines()) == 1 and needle in err, err
     assert afile.read_text() == "keep me"
-    if Path("/proc/self").exists() and __import__("os").geteuid() != 0:
+    if Path("/proc/self").exists():  # even root cannot create a directory there
         err = _one_line(capsys, [*argv, "--run-dir", "/proc/sorl-run"])
         assert len(err.splitlines()) == 1 and "cannot be created" in err, err
     assert not (tmp_path / "r").exists()

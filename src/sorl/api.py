@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import re
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -197,11 +198,13 @@ def check_run_dir_writable(run_dir: str | Path) -> None:
     if not p.is_dir():
         what = "is a file" if p == rd else f"has a file in the way ({p})"
         raise ConfigError(f"run_dir {run_dir} {what}; choose a directory path for --run-dir")
-    if not os.access(p, os.W_OK | os.X_OK):
+    try:  # a real probe: permissions alone miss read-only mounts, /proc, and root
+        os.rmdir(tempfile.mkdtemp(prefix=".sorl-probe-", dir=p))
+    except OSError as e:
         raise ConfigError(
-            f"run_dir {run_dir} cannot be created or written ({p} is not writable); "
+            f"run_dir {run_dir} cannot be created or written ({p}: {e.strerror}); "
             "choose another --run-dir"
-        )
+        ) from None
 
 
 def default_run_dir(cfg: TrainConfig) -> str:
