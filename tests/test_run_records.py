@@ -104,3 +104,34 @@ def test_plain_status_lines_when_stdout_is_a_pipe(tmp_path: Path):
     text = "\n".join(ln for _, ln in stamped)
     assert "sorl run summary" in text and "gate_activations" in text
     assert not any(ln.startswith("{") for _, ln in stamped)
+
+
+def test_ctrl_c_hint_runs_as_printed(tmp_path: Path):
+    """The hint printed on Ctrl-C, pasted into a shell, resumes the run to its end."""
+    import os
+    import shlex
+    import signal
+
+    exe = Path(sys.executable).parent / "sorl"
+    if not exe.exists():
+        pytest.skip("no sorl entry point next to this Python")
+    rd = tmp_path / "run"
+    argv = [str(exe), "train", "--algo", "ddpg", "--steps", "3000", "--warmup-steps", "200",
+            "--eval-every", "5", "--ddpg.actor-hidden", "32", "32", "--ddpg.critic-hidden",
+            "32", "32", "--log-every-s", "1", "--run-dir", str(rd)]  # fmt: skip
+    p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert p.stdout is not None and p.stderr is not None
+    for line in p.stdout:
+        if line.startswith("sorl: step ") and "eval" in line:
+            p.send_signal(signal.SIGINT)
+            break
+    p.stdout.read()
+    err = p.stderr.read()
+    assert p.wait(timeout=300) == 130, err
+    hint = err.split("continue with: ", 1)[1].strip()
+    r = subprocess.run(hint, shell=True, capture_output=True, text=True, timeout=300,
+                       cwd=os.getcwd())
+    assert r.returncode == 0, (hint, r.stderr)
+    summary = json.loads((rd / "summary.json").read_text())
+    assert summary["stop_reason"] == "budget" and summary["steps"] == 3000, shlex.quote(hint)
+    assert summary["last_eval"] is not None

@@ -172,7 +172,7 @@ def _died(e: Exception, run_dir: str) -> int:
         traceback.print_exception(e)
         why = f"{type(e).__name__}: {why}"
     if (Path(run_dir) / CKPT).exists() and not isinstance(e, NonFiniteLossError):
-        why += f"; the checkpoint is kept, continue with: sorl train --resume {run_dir}"
+        why += f"; the checkpoint is kept, continue with: {resume_command(run_dir)}"
     print(f"sorl train: error: {why}", file=sys.stderr)
     return 2 if isinstance(e, SorlError) else 1
 
