@@ -92,10 +92,11 @@ def test_plain_status_lines_when_stdout_is_a_pipe(tmp_path: Path):
     status = [(t, ln) for t, ln in stamped if ln.startswith("sorl: step ")]
     assert len(status) >= 3, stamped
     for _, ln in status:
-        for word in ("steps/s", "episode", "return", "gate", "danger", "eta"):
+        for word in ("steps/s", "episode", "return", "gate", "danger", "elapsed"):
             assert word in ln, (word, ln)
         assert "\x1b" not in ln and "━" not in ln  # no terminal codes, no bar
     assert status[-1][1].startswith("sorl: step 2,500/2,500")
+    assert status[-1][1].endswith("eta 0:00")  # an ETA once the pace has settled
     assert any("eval" in ln for _, ln in status)
     # a line at least every log_every_s (one step may hold it back: the first update compiles)
     gaps = [b - a for (a, _), (b, _) in itertools.pairwise(status)]

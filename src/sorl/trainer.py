@@ -476,7 +476,9 @@ class _Monitor:
             if self._ev.get("return_gated") is not None:
                 ev += f" gated {self._ev['return_gated']:.1f}"
             parts.append(ev)
-        left = None if total is None or rate <= 0 else max(total - prog.step, 0) / rate
+        # no ETA from the first steps: their time is mostly JAX compiling, not the run's pace
+        settled = prog.step - self._step0 >= 1000
+        left = None if total is None or not settled else max(total - prog.step, 0) / rate
         parts.append(f"elapsed {_clock(prog.wall_s)}"
                      + ("" if left is None else f" eta {_clock(left)}"))
         return " | ".join(parts)
