@@ -67,6 +67,7 @@ def evaluate(
     from sorl.survival.agent import GateMemory
 
     rets, lens, survived, fired = [], [], [], []
+    failures: list[str] = []  # sim_failure of the episodes the simulator cut short
     for k in range(episodes):
         obs, _ = env.reset(seed=episode_seed(seed, index * 1000 + k, stream=1))
         mem = GateMemory()
@@ -87,6 +88,8 @@ def evaluate(
         rets.append(ret)
         lens.append(n)
         survived.append(bool(trunc and not term and not info.get("sim_failure")))
+        if info.get("sim_failure"):
+            failures.append(str(info["sim_failure"]))
         fired.append(f)
     return {
         "return": float(np.mean(rets)),
@@ -94,6 +97,7 @@ def evaluate(
         "survived": float(np.mean(survived)),
         "gate_activations": float(np.mean(fired)),
         "returns": rets,
+        "sim_failures": failures,
     }
 
 
@@ -195,6 +199,7 @@ def run(
 
     bar = _Monitor(cfg, prog, rd, agent.survival, resume)
     t0 = time.perf_counter() - prog.wall_s
+    saved_at = time.monotonic()
     last_eval: dict[str, Any] | None = prog.last_eval
     try:
         while _budget_left(cfg, prog) and not prog.done:
@@ -234,8 +239,13 @@ def run(
                 }
             prog.wall_s = time.perf_counter() - t0
             bar.update(rec, last_eval, prog)
-            if cfg.checkpoint_every and prog.episode % cfg.checkpoint_every == 0:
+            due = cfg.checkpoint_every and prog.episode % cfg.checkpoint_every == 0
+            # Long episodes on preemptible machines: a kill costs at most this much work.
+            minutes = cfg.checkpoint_minutes
+            late = minutes and time.monotonic() - saved_at >= 60 * minutes
+            if due or late:
                 save()
+                saved_at = time.monotonic()
         if not prog.stop_reason:
             prog.stop_reason = "budget"
         prog.done = True
@@ -247,6 +257,22 @@ def run(
         scalars.close()
         episodes_log.close()
         evals_log.close()
+        raise
+    except NonFiniteLossError:
+        raise  # the agent's state is poisoned: the last good checkpoint stays as it is
+    except Exception as e:
+        # Whatever killed the run (a simulator that cannot be restarted, a full disk, a bug),
+        # the work done so far is kept: the state is consistent, as at an interruption.
+        prog.wall_s = time.perf_counter() - t0
+        try:
+            save()
+        except Exception as save_error:
+            e.add_note(f"sorl: the checkpoint could not be written either ({save_error})")
+        for closable in (bar, scalars, episodes_log, evals_log):
+            try:  # noqa: SIM105 -- the first error is the one to report
+                closable.close()
+            except Exception:
+                pass
         raise
     finally:
         bar.close()
@@ -328,6 +354,11 @@ def _episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress,
     except KeyboardInterrupt:
         agent.end_episode(False, False, {"sim_failure": "interrupted"})
         return {"interrupted": True}
+    except Exception:
+        # Closed like an interrupted episode, so that the checkpoint written on the way out
+        # holds a consistent agent.
+        agent.end_episode(False, False, {"sim_failure": "error"})
+        raise
     stats = agent.end_episode(bool(term), bool(trunc), info)
     if trace is not None and run_dir is not None:
         trace.save(run_dir / "traces" / f"episode-{prog.episode:06d}.npz")
@@ -359,6 +390,7 @@ def _eval(
         "eval_length": ev["length"],
         "eval_survived": ev["survived"],
     }
+    failures = list(ev["sim_failures"])
     if agent.survival:
         evg = evaluate(agent, env, cfg.eval_episodes, cfg.seed, prog.evals, gate=True)
         rec.update(
@@ -369,6 +401,10 @@ def _eval(
                 "eval_gate_activations": evg["gate_activations"],
             }
         )
+        failures += evg["sim_failures"]
+    if failures:
+        # A partial return is not the agent's: readers must be able to drop this evaluation.
+        rec["sim_failure"] = ",".join(failures)
     if agent.survival:
         ev = {**ev, "return_gated": evg["return"],
               "gate_activations_gated": evg["gate_activations"]}
@@ -380,7 +416,7 @@ def _eval(
     if agent.survival:
         scalars.add("eval/return_gated", rec["eval_return_gated"], prog.step)
     if cfg.stop_after_evals:
-        ok = ev["return"] >= cfg.stop_return and ev["survived"] >= 1.0
+        ok = ev["return"] >= cfg.stop_return and ev["survived"] >= 1.0 and not failures
         prog.good_evals = prog.good_evals + 1 if ok else 0
         if prog.good_evals >= cfg.stop_after_evals:
             prog.done = True
@@ -423,11 +459,13 @@ class _Monitor:
         self._plain = False
         if cfg.progress and sys.stdout.isatty():
             from rich.progress import BarColumn, Progress, TextColumn
+            from rich.table import Column
 
             self._p = Progress(
-                TextColumn(f"[bold]{cfg.algo}[/] {cfg.env} s{cfg.seed}"),
-                BarColumn(),
-                TextColumn("{task.fields[info]}"),
+                TextColumn(f"[bold]{cfg.algo}[/] s{cfg.seed}"),
+                BarColumn(bar_width=16),
+                # wrapped, not cut: a narrow terminal still shows the gate and the ETA
+                TextColumn("{task.fields[info]}", table_column=Column(overflow="fold")),
                 transient=False,
             )
             self._p.start()
@@ -456,32 +494,35 @@ class _Monitor:
         return est
 
     def _status(self, prog: Progress, bar: bool = False) -> str:
+        """One status line; ``bar``: the short spelling that fits beside a bar."""
         total = self._total(prog)
         rate = self.steps_per_s(prog)
-        ep = f"episode {prog.episode}" + (f"/{self.cfg.episodes}" if self.cfg.episodes else "")
-        parts = [f"step {prog.step:,}" + (f"/{total:,}" if total and not bar else ""),
-                 f"{rate:,.0f} steps/s", ep]
+        eps = f"/{self.cfg.episodes}" if self.cfg.episodes else ""
+        of = f"/{total:,}" if total else ""
+        parts = [f"step {prog.step:,}{of}", f"{rate:,.0f} steps/s",
+                 f"{'ep' if bar else 'episode'} {prog.episode}{eps}"]
         rec = self._rec
         if rec is not None:
-            mean = sum(self._returns) / len(self._returns)
-            parts.append(f"return {rec['return']:.1f} (mean of last {len(self._returns)}: "
-                         f"{mean:.1f})")
+            mean, n = sum(self._returns) / len(self._returns), len(self._returns)
+            parts.append(f"ret {rec['return']:.1f} avg{n} {mean:.1f}" if bar else
+                         f"return {rec['return']:.1f} (mean of last {n}: {mean:.1f})")
             if self.survival:
-                d = rec.get("mean_danger")
-                parts.append(f"gate {rec.get('gate_activations', 0)} (total {prog.gate_total} "
-                             f"in {prog.gate_episodes} episodes)")
-                parts.append("danger " + ("-" if d is None else f"{d:.3f}"))
+                fired, d = rec.get("gate_activations", 0), rec.get("mean_danger")
+                parts.append(f"gate {fired} ({prog.gate_total})" if bar else
+                             f"gate {fired} (total {prog.gate_total} in {prog.gate_episodes} "
+                             "episodes)")
+                parts.append(("D " if bar else "danger ") + ("-" if d is None else f"{d:.3f}"))
         if self._ev is not None:
             ev = f"eval {self._ev['return']:.1f}"
             if self._ev.get("return_gated") is not None:
-                ev += f" gated {self._ev['return_gated']:.1f}"
+                ev += f"{'/' if bar else ' gated '}{self._ev['return_gated']:.1f}"
             parts.append(ev)
         # no ETA from the first steps: their time is mostly JAX compiling, not the run's pace
         settled = prog.step - self._step0 >= 1000
         left = None if total is None or not settled else max(total - prog.step, 0) / rate
-        parts.append(f"elapsed {_clock(prog.wall_s)}"
-                     + ("" if left is None else f" eta {_clock(left)}"))
-        return " | ".join(parts)
+        eta = "" if left is None else f" eta {_clock(left)}"
+        parts.append(("" if bar else "elapsed ") + f"{_clock(prog.wall_s)}{eta}")
+        return ("  " if bar else " | ").join(parts)
 
     # -- events --------------------------------------------------------------------------------
     def _line(self, prog: Progress) -> None:
