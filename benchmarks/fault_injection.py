@@ -148,11 +148,16 @@ def train_kills(kills: int, steps: int, seed: int) -> dict[str, Any]:
     cmd = [*SORL, *base, "--run-dir", str(rd)]
     done = progressed = 0
     last_ep = -1
+    total = len(_episodes(ref))
+    gap = max(1, total // (kills + 1))
     while done < kills:
         p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        time.sleep(rng.uniform(0.15, 0.35) * t_ref)  # start-up (~5 s) included
+        # Killed once a random number of episodes past the last kill, so that N kills fit.
+        target = max(last_ep, 0) + rng.randint(max(1, gap // 2), gap + gap // 2)
+        while p.poll() is None and len(_episodes(rd)) < target:
+            time.sleep(rng.uniform(0.02, 0.2))
         if p.poll() is not None:
-            break  # finished before the kill: no more kills needed
+            break  # finished before the kill
         p.kill()
         p.wait()
         done += 1
