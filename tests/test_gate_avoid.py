@@ -3,8 +3,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from sorl.config import SurvivalConfig
 from sorl.survival import avoid
-from sorl.survival.gate import in_danger
+from sorl.survival.gate import Gate, gate_reward, in_danger
 
 
 @pytest.mark.parametrize(
@@ -30,14 +31,83 @@ def test_unknown_rule():
         in_danger("sometimes", 0.5, 0.5, 0.5)
 
 
-def test_negate_is_reflection_about_box_centre():
+def test_reflect_is_negation_in_the_normalised_box():
     low, high = np.array([-1.0, 0.0, 0.0]), np.array([1.0, 1.0, 1.0])
     a = np.array([0.3, 0.9, 0.1])
-    np.testing.assert_allclose(avoid.reflect(a, low, high), [-0.3, 0.1, 0.9])
-    # in normalised units the same reflection is negation
     norm = 2 * (a - low) / (high - low) - 1
-    back = low + (avoid.negate(norm) + 1) / 2 * (high - low)
-    np.testing.assert_allclose(back, avoid.reflect(a, low, high), atol=1e-7)
+    back = low + (avoid.reflect(norm) + 1) / 2 * (high - low)
+    # about the centre of [low, high]: a throttle of 0.9 becomes 0.1, a brake of 0.1 becomes 0.9
+    np.testing.assert_allclose(back, [-0.3, 0.1, 0.9], atol=1e-6)
+
+
+def test_paper_f_negates_in_env_units_and_clips_to_the_box():
+    # TORCS: steer in [-1, 1], throttle and brake in [0, 1]. -a gives negative pedals, which
+    # the box (the SCR client's clipping) turns into 0: (-steer, no throttle, no brake).
+    low, high = np.array([-1.0, 0.0, 0.0], np.float32), np.array([1.0, 1.0, 1.0], np.float32)
+    env_a = np.array([0.3, 0.9, 0.1], np.float32)
+    norm = 2 * (env_a - low) / (high - low) - 1
+    out = avoid.paper(norm, low, high)
+    np.testing.assert_allclose(low + (out + 1) / 2 * (high - low), [-0.3, 0.0, 0.0], atol=1e-6)
+    # on a symmetric box the literal f and the reflection agree
+    sym_lo, sym_hi = -3 * np.ones(2, np.float32), 3 * np.ones(2, np.float32)
+    a = np.array([0.2, -0.7], np.float32)
+    np.testing.assert_allclose(avoid.paper(a, sym_lo, sym_hi), avoid.reflect(a), atol=1e-6)
+
+
+def test_make_dispatches_every_avoidance_and_user_f():
+    lo, hi = np.array([-1.0, 0.0], np.float32), np.array([1.0, 1.0], np.float32)
+    a, a_min = np.array([0.5, 0.5], np.float32), np.array([0.1, -0.9], np.float32)
+    raw = np.array([0.5, 0.5], np.float32)
+
+    def f(name: str, **kw):
+        return avoid.make(SurvivalConfig(avoid=name, **kw), lo, hi)(a, raw, a_min)
+
+    np.testing.assert_allclose(f("paper"), [-0.5, -1.0])
+    np.testing.assert_allclose(f("reflect"), [-0.5, -0.5])
+    np.testing.assert_allclose(f("negate"), [-0.5, -0.5])
+    np.testing.assert_allclose(f("brake"), [0.5, -1.0])
+    np.testing.assert_allclose(f("min-danger"), a_min)
+    user = avoid.make(SurvivalConfig(), lo, hi, user=lambda x: 3 * x)
+    np.testing.assert_allclose(user(a, raw, a_min), [1.0, 1.0])  # clipped to the box
+
+
+@pytest.mark.parametrize(
+    ("how", "r", "expected"),
+    [("raw", 150.0, 150.0), ("scaled", 150.0, 0.5), ("tanh", 0.0, 0.0)],
+)
+def test_gate_reward_units(how, r, expected):
+    assert gate_reward(r, how, 300.0) == pytest.approx(expected)
+
+
+def test_scaled_gate_fires_where_the_raw_rule_cannot():
+    # a car at 150 km/h with d = 0.6: d > r never holds in km/h, d > r / 300 does
+    raw = Gate(SurvivalConfig(gate="paper"), 2, 1)
+    scaled = Gate(SurvivalConfig(gate="paper", gate_reward="scaled"), 2, 1)
+    for g in (raw, scaled):
+        g.remember(np.zeros(2, np.float32), np.zeros(1, np.float32))
+        g.reward(150.0)
+    assert raw.decide(0.6, 0.0, ready=True) == (False, 0.6)
+    assert scaled.decide(0.6, 0.0, ready=True) == (True, 0.6)
+
+
+def test_gate_first_step_has_no_previous_pair():
+    g = Gate(SurvivalConfig(gate="threshold", threshold=0.1, gate_on="previous"), 2, 1)
+    fired, d = g.decide(0.9, 0.9, ready=True)
+    assert not fired and np.isnan(d)
+    np.testing.assert_array_equal(g.previous()[0], np.zeros(2))
+    g.remember(np.ones(2, np.float32), np.full(1, 0.5, np.float32))
+    assert g.decide(0.9, 0.0, ready=True) == (True, 0.9)
+    np.testing.assert_array_equal(g.previous()[1], [0.5])
+    g.reset()
+    assert not g.decide(0.9, 0.9, ready=True)[0]
+    # rating the proposal needs no previous pair
+    p = Gate(SurvivalConfig(gate="threshold", threshold=0.1, gate_on="proposed"), 2, 1)
+    assert p.decide(0.0, 0.9, ready=True) == (True, 0.9)
+
+
+def test_gate_closed_until_ready():
+    g = Gate(SurvivalConfig(gate="threshold", threshold=0.1, gate_on="proposed"), 2, 1)
+    assert g.decide(0.0, 0.99, ready=False) == (False, 0.99)
 
 
 def test_brake_keeps_steering_cuts_throttle_presses_brake():

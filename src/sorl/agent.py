@@ -16,8 +16,8 @@ import numpy as np
 
 from sorl.agents import make_algorithm
 from sorl.config import DDPGConfig, TD3Config, TrainConfig, validate
-from sorl.errors import CheckpointError, EnvError
-from sorl.noise import Gaussian, OrnsteinUhlenbeck
+from sorl.errors import CheckpointError, ConfigError, EnvError
+from sorl.noise import Gaussian, Lineage, OrnsteinUhlenbeck
 from sorl.replay import ReplayBuffer
 
 
@@ -59,6 +59,16 @@ class Agent:
         self.state = self.algo.init(k_init)
         self.rng = np.random.Generator(np.random.PCG64(cfg.seed))
         self.noise = self._make_noise()
+        # Only the lineage noise pulls the action towards a point; zero pull keeps the others'
+        # arithmetic exactly what it was (a + 0 * (mu - a) == a).
+        self._mu = (
+            self.noise.mu if isinstance(self.noise, Lineage) else np.zeros(self.act_dim, np.float32)
+        )
+        self._no_pull = np.zeros(self.act_dim, np.float32)
+        self._store_unclipped = isinstance(cfg.algo_config, DDPGConfig) and bool(
+            cfg.algo_config.store_unclipped
+        )
+        self._raw: np.ndarray | None = None
         self.replay = ReplayBuffer(self.algo.buffer_size, self.obs_dim, self.act_dim)
         self.steps = 0
         self.updates = 0
@@ -66,17 +76,22 @@ class Agent:
 
         algo = self.algo
 
+        mu = jnp.asarray(self._mu)
+
         def explore_fn(
             params: Any,
             obs: jax.Array,
             noise: jax.Array,
+            pull: jax.Array,
             rand_a: jax.Array,
             use_rand: jax.Array,
             key: jax.Array,
         ) -> tuple[jax.Array, jax.Array]:
+            """[executed action (in the box), noisy action before clipping], and the new key."""
             key, k = jax.random.split(key)
-            a = jnp.clip(algo.act(params, obs[None], k)[0] + noise, -1.0, 1.0)
-            return jnp.where(use_rand, rand_a, a), key
+            p = algo.act(params, obs[None], k)[0]
+            raw = jnp.where(use_rand, rand_a, p + pull * (mu - p) + noise)
+            return jnp.concatenate([jnp.clip(raw, -1.0, 1.0), raw]), key
 
         def update_fn(state: Any, batch: dict, key: jax.Array) -> tuple[Any, dict, jax.Array]:
             key, k = jax.random.split(key)
@@ -95,6 +110,10 @@ class Agent:
         if isinstance(c, DDPGConfig):
             if c.noise == "ou":
                 return OrnsteinUhlenbeck(self.act_dim, c.ou_theta, c.ou_mu, c.ou_sigma, self.rng)
+            if c.noise == "lineage":
+                return Lineage(
+                    self.act_dim, c.ou_theta, c.ou_mu, c.ou_sigma, self.low, self.high, self.rng
+                )
             return Gaussian(self.act_dim, c.ou_sigma, self.rng)
         if isinstance(c, TD3Config):
             return Gaussian(self.act_dim, c.exploration_noise, self.rng)
@@ -113,8 +132,22 @@ class Agent:
         )
 
     # -- public policy -------------------------------------------------------------------------
-    def act(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
-        """The policy's action for ``obs`` in the environment's units (no gate)."""
+    def act(self, obs: np.ndarray, deterministic: bool = True, gate: Any = False) -> np.ndarray:
+        """The policy's action for ``obs`` in the environment's units.
+
+        ``gate`` (SO agents): ``True`` acts deterministically through the survival gate, whose
+        memory of the previous step the agent keeps in ``agent.act_gate`` (``reset()`` it when an
+        episode starts; ``reward(r)`` gives it each reward, which the paper's d > r rule reads);
+        or pass a gate of your own from ``agent.new_gate()``.
+        """
+        if gate is not False and gate is not None:
+            if not self.survival:
+                raise ConfigError(f"gate: {self.cfg.algo} has no survival gate; use so-...")
+            if gate is True:
+                if getattr(self, "act_gate", None) is None:
+                    self.act_gate = self.new_gate()  # type: ignore[attr-defined]
+                gate = self.act_gate
+            return self.gated_policy(obs, gate)[0]  # type: ignore[attr-defined]
         obs = np.asarray(obs, np.float32)
         if deterministic:
             a = np.asarray(self._policy(self.state.actor, obs))
@@ -123,18 +156,25 @@ class Agent:
         return self.to_env(a)
 
     # -- training ------------------------------------------------------------------------------
-    def _explore_inputs(self, allow_random: bool = True) -> tuple[np.ndarray, np.ndarray, bool]:
+    def _explore_inputs(
+        self, allow_random: bool = True
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        """(additive noise, pull towards mu, random warm-up action, whether to use it)."""
         warm = allow_random and self.steps < self.cfg.warmup_steps
         rand_a = (
             self.rng.uniform(-1.0, 1.0, self.act_dim).astype(np.float32)
             if warm
             else (np.zeros(self.act_dim, np.float32))
         )
+        pull = self._no_pull
         if self.noise is None or warm:
             noise = np.zeros(self.act_dim, np.float32)
         else:
-            noise = self.noise.sample(self._noise_scale())
-        return noise, rand_a, warm
+            scale = self._noise_scale()
+            noise = self.noise.sample(scale)
+            if isinstance(self.noise, Lineage):
+                pull = self.noise.pull(scale)
+        return noise, pull, rand_a, warm
 
     def _noise_scale(self) -> float:
         c = self.cfg.algo_config
@@ -144,9 +184,13 @@ class Agent:
         return max(0.0, 1.0 - self.steps / decay)
 
     def _explore_norm(self, obs: np.ndarray, allow_random: bool = True) -> np.ndarray:
-        noise, rand_a, warm = self._explore_inputs(allow_random)
-        a, self.key = self._explore(self.state.actor, obs, noise, rand_a, warm, self.key)
-        return np.asarray(a)
+        noise, pull, rand_a, warm = self._explore_inputs(allow_random)
+        packed, self.key = self._explore(
+            self.state.actor, obs, noise, pull, rand_a, warm, self.key
+        )
+        v = np.asarray(packed)
+        self._raw = v[self.act_dim :]
+        return v[: self.act_dim]
 
     def explore(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
         """Exploring action (normalised) to execute, and per-step gate facts (none here)."""
@@ -166,6 +210,8 @@ class Agent:
         self.steps += 1
 
     def _stored_action(self, executed: np.ndarray) -> np.ndarray:
+        if self._store_unclipped and self._raw is not None:
+            return self._raw
         return executed
 
     def ready(self) -> bool:

@@ -70,7 +70,8 @@ def _nest(algo: str, kwargs: dict[str, Any]) -> dict[str, Any]:
     for k, v in kwargs.items():
         name = k.replace("-", "_")
         if name in top:
-            out[name] = v
+            # a copy: flat keys below are added to these tables, which belong to the caller
+            out[name] = {**v, **out.get(name, {})} if isinstance(v, dict) else v
         elif name in sections[base]:
             out.setdefault(base, {})[name] = v
         elif name in sections["survival"]:
@@ -274,21 +275,6 @@ def resume_config(run_dir: str | Path, overrides: dict[str, Any]) -> TrainConfig
     return validate(dataclasses.replace(want, run_dir=str(rd)))
 
 
-def load(path: str | Path, env: gym.Env | None = None) -> Agent:
-    """An agent restored from a run directory or checkpoint file, ready to ``act``."""
-    payload = checkpoint.load(path)
-    cfg = payload["config"]
-    obs_space, act_space = Agent.payload_spaces(payload)
-    if env is not None:
-        obs_space, act_space = env.observation_space, env.action_space
-    if cfg.survival_enabled:
-        from sorl.survival.agent import SurvivalAgent
-
-        agent: Agent = SurvivalAgent(cfg, obs_space, act_space)
-    else:
-        agent = Agent(cfg, obs_space, act_space)
-    agent.load_state_dict(payload["agent"])
-    return agent
 def evaluate(
     agent: Agent,
     env: gym.Env,
@@ -327,3 +313,18 @@ def evaluate(
     return out
 
 
+def load(path: str | Path, env: gym.Env | None = None) -> Agent:
+    """An agent restored from a run directory or checkpoint file, ready to ``act``."""
+    payload = checkpoint.load(path)
+    cfg = payload["config"]
+    obs_space, act_space = Agent.payload_spaces(payload)
+    if env is not None:
+        obs_space, act_space = env.observation_space, env.action_space
+    if cfg.survival_enabled:
+        from sorl.survival.agent import SurvivalAgent
+
+        agent: Agent = SurvivalAgent(cfg, obs_space, act_space)
+    else:
+        agent = Agent(cfg, obs_space, act_space)
+    agent.load_state_dict(payload["agent"])
+    return agent

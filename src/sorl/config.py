@@ -44,16 +44,25 @@ class DDPGConfig:
     """Transitions per gradient update."""
     buffer_size: int = 100_000
     """Replay buffer capacity, in transitions."""
-    noise: Literal["ou", "gaussian"] = "ou"
-    """Exploration noise: ou (Ornstein-Uhlenbeck) or gaussian (std ou_sigma)."""
+    critic: Literal["concat", "lineage"] = "concat"
+    """Critic shape: concat ((s, a) at the input, then critic_hidden) or lineage (the
+    DDPG-Keras-Torcs critic: s -> h0 relu -> h1 linear, a -> h1 linear, summed, -> h1 relu -> Q,
+    Glorot-uniform init; needs two critic_hidden sizes)."""
+    noise: Literal["ou", "gaussian", "lineage"] = "ou"
+    """Exploration noise: ou (an Ornstein-Uhlenbeck process added to the action), gaussian (std
+    ou_sigma), or lineage (the DDPG-Keras-Torcs rule eps * (theta (mu - a) + sigma N(0, 1)),
+    computed from the current action a; docs/survival.md)."""
     ou_theta: tuple[float, ...] = (0.15,)
-    """OU mean reversion per action dimension (one value is broadcast to every dimension)."""
+    """Mean reversion per action dimension (one value is broadcast to every dimension)."""
     ou_mu: tuple[float, ...] = (0.0,)
-    """OU mean per action dimension, in normalised action units [-1, 1]."""
+    """Mean per action dimension: normalised units [-1, 1] for ou; environment units for lineage."""
     ou_sigma: tuple[float, ...] = (0.2,)
-    """OU (or Gaussian) noise scale per action dimension, in normalised action units."""
+    """Noise scale per action dimension: normalised units for ou and gaussian; environment units
+    for lineage."""
     noise_decay_steps: int = 0
-    """Linear decay of the noise scale to 0 over this many env steps (0: no decay)."""
+    """Linear decay of the noise scale (eps) from 1 to 0 over this many env steps (0: no decay)."""
+    store_unclipped: bool = False
+    """Store the noisy action before it is clipped to the action box (the lineage does)."""
 
 
 @dataclass
@@ -137,11 +146,21 @@ class SurvivalConfig:
     gate: Literal["paper", "threshold", "both"] = "paper"
     """When the agent is in danger: paper (d > previous reward), threshold (d > threshold), both."""
     threshold: float = 0.5
-    """Danger threshold of the threshold and both gates, in [0, 1]."""
+    """Danger threshold of the threshold and both gates, >= 0 (above 1 the gate never fires)."""
+    gate_reward: Literal["raw", "scaled", "tanh"] = "raw"
+    """The previous reward as the paper and both gates compare it with d in [0, 1]: raw (as the
+    env returns it, the paper's rule), scaled (r / gate_reward_scale) or tanh
+    (tanh(r / gate_reward_scale))."""
+    gate_reward_scale: float = 300.0
+    """Divisor of scaled and tanh gate_reward (300: the observation's speed scale in km/h; 70:
+    reward B's tanh)."""
     gate_on: Literal["previous", "proposed"] = "previous"
     """Which pair d rates: previous, D(s_t-1, a_t-1) as in the paper; proposed, D(s_t, a_t)."""
-    avoid: Literal["negate", "brake", "min-danger"] = "negate"
-    """Action executed when the gate fires: negate (-a), brake, or min-danger (least D)."""
+    avoid: Literal["paper", "reflect", "negate", "brake", "min-danger"] = "paper"
+    """Action executed when the gate fires: paper (f(a) = -a in the env's units, clipped to the
+    action box: on TORCS -steer, no throttle, no brake), reflect (about the box centre: -a in
+    normalised units; negate is its old name), brake (keep steering, cut the throttle), or
+    min-danger (the candidate of least D)."""
     brake_throttle_dims: tuple[int, ...] = (1,)
     """brake avoidance: action dimensions set to their lowest value (the throttle)."""
     brake_dims: tuple[int, ...] = ()
@@ -407,8 +426,15 @@ def validate(cfg: TrainConfig) -> TrainConfig:
             raise ConfigError(f"ddpg.{name} needs at least one value")
     if cfg.td3.policy_delay < 1:
         raise ConfigError("td3.policy_delay must be >= 1")
-    if not 0 <= cfg.survival.threshold <= 1:
-        raise ConfigError(f"survival.threshold must be in [0, 1], got {cfg.survival.threshold}")
+    if not cfg.survival.threshold >= 0:
+        raise ConfigError(f"survival.threshold must be >= 0, got {cfg.survival.threshold}")
+    if not (cfg.survival.gate_reward_scale > 0 and math.isfinite(cfg.survival.gate_reward_scale)):
+        raise ConfigError("survival.gate_reward_scale must be a positive number")
+    if cfg.ddpg.critic == "lineage" and len(cfg.ddpg.critic_hidden) != 2:
+        raise ConfigError(
+            "ddpg.critic lineage needs two ddpg.critic_hidden sizes (e.g. 300 600), "
+            f"got {list(cfg.ddpg.critic_hidden)}"
+        )
     return cfg
 
 

@@ -54,6 +54,26 @@ class Critic(nn.Module):
         return MLP(self.hidden, 1)(jnp.concatenate([obs, act], -1))[..., 0]
 
 
+class LineageCritic(nn.Module):
+    """Q(s, a) shaped as the DDPG-Keras-Torcs critic the paper's TORCS setting comes from.
+
+    s -> h0 relu -> h1 linear; a -> h1 linear; the two summed -> h1 relu -> one output. Keras'
+    default Glorot-uniform kernels and zero biases throughout. (That code's critic has one output
+    per action dimension, a known bug there; this one has one.)
+    """
+
+    hidden: Sequence[int]
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, act: jax.Array) -> jax.Array:
+        glorot = nn.initializers.glorot_uniform()
+        h0, h1 = self.hidden
+        w1 = nn.relu(nn.Dense(h0, kernel_init=glorot)(obs))
+        h = nn.Dense(h1, kernel_init=glorot)(w1) + nn.Dense(h1, kernel_init=glorot)(act)
+        h = nn.relu(nn.Dense(h1, kernel_init=glorot)(h))
+        return nn.Dense(1, kernel_init=glorot)(h)[..., 0]
+
+
 class TwinCritic(nn.Module):
     """Two independent Q networks (TD3, SAC); returns shape (2, batch)."""
 

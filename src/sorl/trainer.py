@@ -64,23 +64,22 @@ def evaluate(
     agent: Agent, env: gym.Env, episodes: int, seed: int, index: int, gate: bool = False
 ) -> dict[str, Any]:
     """Deterministic episodes without noise (and, with ``gate``, through the survival gate)."""
-    from sorl.survival.agent import GateMemory
-
     rets, lens, survived, fired = [], [], [], []
     failures: list[str] = []  # sim_failure of the episodes the simulator cut short
     for k in range(episodes):
         obs, _ = env.reset(seed=episode_seed(seed, index * 1000 + k, stream=1))
-        mem = GateMemory()
+        g = agent.new_gate() if gate else None  # type: ignore[attr-defined]
         ret, n, f = 0.0, 0, 0
         while True:
             obs = _check_obs(obs, "during evaluation")
-            if gate:
-                a, hit, _ = agent.gated_policy(obs, mem)  # type: ignore[attr-defined]
+            if g is not None:
+                a, hit, _ = agent.gated_policy(obs, g)  # type: ignore[attr-defined]
                 f += hit
             else:
                 a = agent.act(obs, deterministic=True)
             obs, r, term, trunc, info = env.step(a)
-            mem.reward = float(r)
+            if g is not None:
+                g.reward(float(r))
             ret += float(r)
             n += 1
             if term or trunc:

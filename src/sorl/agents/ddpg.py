@@ -10,7 +10,7 @@ import optax
 
 from sorl.agents.base import Algorithm, Batch, Metrics
 from sorl.config import DDPGConfig
-from sorl.nets import Actor, Critic, copy_tree, polyak
+from sorl.nets import Actor, Critic, LineageCritic, copy_tree, polyak
 
 
 class DDPGState(NamedTuple):
@@ -24,7 +24,7 @@ class DDPGState(NamedTuple):
 
 def make(cfg: DDPGConfig, obs_dim: int, act_dim: int) -> Algorithm:
     actor = Actor(cfg.actor_hidden, act_dim)
-    critic = Critic(cfg.critic_hidden)
+    critic = (LineageCritic if cfg.critic == "lineage" else Critic)(cfg.critic_hidden)
     actor_tx = optax.adam(cfg.actor_lr)
     critic_tx = optax.adam(cfg.critic_lr)
 

@@ -63,6 +63,12 @@ _OWNED = {
 # Bookkeeping settings added after results were committed: left out of the run ids and the plan
 # hash, so those results stay valid (a new setting would otherwise change every hash).
 _ADDED_BOOKKEEPING = ("log_every_s", "checkpoint_minutes")
+_ADDED_SETTINGS = (
+    ("ddpg", "critic", "concat"),
+    ("ddpg", "store_unclipped", False),
+    ("survival", "gate_reward", "raw"),
+    ("survival", "gate_reward_scale", 300.0),
+)
 
 
 class GridError(SorlError, ValueError):
@@ -189,8 +195,18 @@ def _identity(cfg: dict[str, Any]) -> dict[str, Any]:
     for section in ("ddpg", "td3", "sac"):
         if section != base:
             out.pop(section, None)
+    # Algorithm settings added later whose value here computes what runs computed before them:
+    # left out, so committed runs keep their ids; any other value is a new computation.
+    for section, key, old in _ADDED_SETTINGS:
+        if section in out and out[section].get(key, old) == old:
+            out[section] = {k: v for k, v in out[section].items() if k != key}
     if not cfg["algo"].startswith("so-"):
         out.pop("survival", None)
+    else:
+        # SO runs before 2026-12-12 drew D's minibatches from the base agent's generator; since
+        # then the survival layer has streams of its own (common random numbers), so the same
+        # settings compute another run: a marker keeps the two apart.
+        out["survival_streams"] = "own"
     return out
 
 

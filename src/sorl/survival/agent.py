@@ -8,7 +8,6 @@ its pairs are labelled with f_d(i, n) and D is trained on them by supervised lea
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -18,19 +17,11 @@ import numpy as np
 
 from sorl.agent import Agent
 from sorl.config import TrainConfig
+from sorl.errors import CheckpointError
 from sorl.replay import LabelledBuffer
 from sorl.survival import avoid as avoidance
 from sorl.survival import danger, labels
-from sorl.survival.gate import in_danger
-
-
-@dataclass
-class GateMemory:
-    """What the gate needs from the previous step: s_{t-1}, a_{t-1} (proposed), r_{t-1}."""
-
-    obs: np.ndarray | None = None
-    act: np.ndarray | None = None
-    reward: float = 0.0
+from sorl.survival.gate import Gate
 
 
 def _head_tail(d: list[float]) -> tuple[float | None, float | None]:
@@ -46,6 +37,11 @@ class SurvivalAgent(Agent):
 
     ``label`` and ``avoid`` accept a user callable in place of a name: ``label(i, n)`` returns the
     labels of pairs i of an episode of n steps; ``avoid(a)`` maps a normalised action to another.
+
+    Common random numbers: the survival layer draws from random streams of its own (D's
+    initialisation, its minibatches, the min-danger candidates), so the base agent's streams
+    (noise, replay sampling, its JAX key) are those of the base agent with the same seed. An SO
+    run whose gate never fires is the base run, step for step.
     """
 
     survival = True
@@ -61,15 +57,17 @@ class SurvivalAgent(Agent):
         super().__init__(cfg, obs_space, act_space)
         sc = cfg.survival
         self.label_fn = labels.get(label if label is not None else sc.label)
-        self.user_avoid = avoid
+        self.avoid_fn = avoidance.make(sc, self.low, self.high, avoid)
         self.danger = danger.make(sc, self.obs_dim, self.act_dim)
-        self.key, k = jax.random.split(self.key)
+        self.dkey, k = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 1))
         self.dstate = self.danger.init(k)
+        self.drng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([cfg.seed, 1])))
         self.labelled = LabelledBuffer(sc.buffer_size, self.obs_dim, self.act_dim)
         self.terminations = 0
-        self.d_loss = float("nan")
         self._dloss: Any = None
-        self.mem = GateMemory()
+        self.gate = Gate(sc, self.obs_dim, self.act_dim)
+        self._proposed: np.ndarray | None = None
+        self._fired_now = False
         self._ep_obs: list[np.ndarray] = []
         self._ep_act: list[np.ndarray] = []
         self._ep_fired = 0
@@ -79,6 +77,7 @@ class SurvivalAgent(Agent):
         explore_fn = self.explore_fn
         update_fn = self.update_fn
         dupdate = self.danger.update
+        policy = self.algo.policy
         k_cand, sigma = sc.min_danger_candidates, sc.min_danger_sigma
         # Only what the configured gate and avoidance read is computed: a step's cost matters.
         need_prop = sc.gate_on == "proposed"
@@ -93,8 +92,8 @@ class SurvivalAgent(Agent):
             prev_act: jax.Array,
             kc: jax.Array,
         ) -> jax.Array:
-            """[a, min-danger candidate, D of the previous pair, D of the proposal] in one vector:
-            one device-to-host copy per step instead of four."""
+            """[min-danger candidate, D of the previous pair, D of the proposal] in one vector:
+            with the action, one device-to-host copy per step instead of four."""
             d_prev = (
                 predict(dparams, prev_obs[None], prev_act[None])[0] if need_prev else jnp.float32(0)
             )
@@ -104,7 +103,7 @@ class SurvivalAgent(Agent):
                 if need_min
                 else a
             )
-            return jnp.concatenate([a, a_min, d_prev[None], d_prop[None]])
+            return jnp.concatenate([a_min, d_prev[None], d_prop[None]])
 
         def so_explore(
             params: Any,
@@ -113,13 +112,16 @@ class SurvivalAgent(Agent):
             prev_obs: jax.Array,
             prev_act: jax.Array,
             noise: jax.Array,
+            pull: jax.Array,
             rand_a: jax.Array,
             use_rand: jax.Array,
             key: jax.Array,
-        ) -> tuple[jax.Array, jax.Array]:
-            a, key = explore_fn(params, obs, noise, rand_a, use_rand, key)
-            key, kc = jax.random.split(key)
-            return rate(dparams, obs, a, prev_obs, prev_act, kc), key
+            dkey: jax.Array,
+        ) -> tuple[jax.Array, jax.Array, jax.Array]:
+            packed, key = explore_fn(params, obs, noise, pull, rand_a, use_rand, key)
+            dkey, kc = jax.random.split(dkey)
+            rated = rate(dparams, obs, packed[: self.act_dim], prev_obs, prev_act, kc)
+            return jnp.concatenate([packed, rated]), key, dkey
 
         def so_policy(
             params: Any,
@@ -127,11 +129,11 @@ class SurvivalAgent(Agent):
             obs: jax.Array,
             prev_obs: jax.Array,
             prev_act: jax.Array,
-            key: jax.Array,
+            dkey: jax.Array,
         ) -> tuple[jax.Array, jax.Array]:
-            a = self.algo.policy(params, obs[None])[0]
-            key, kc = jax.random.split(key)
-            return rate(dparams, obs, a, prev_obs, prev_act, kc), key
+            a = policy(params, obs[None])[0]
+            dkey, kc = jax.random.split(dkey)
+            return jnp.concatenate([a, a, rate(dparams, obs, a, prev_obs, prev_act, kc)]), dkey
 
         def so_update(
             state: Any, batch: dict, key: jax.Array, ds: Any, dbatch: dict
@@ -150,63 +152,45 @@ class SurvivalAgent(Agent):
     def gate_ready(self) -> bool:
         return self.terminations >= self.cfg.survival.min_terminations
 
-    def _unpack(self, packed: jax.Array) -> tuple[np.ndarray, np.ndarray, float, float]:
+    def new_gate(self) -> Gate:
+        """A gate with an empty memory (an evaluation's own)."""
+        return Gate(self.cfg.survival, self.obs_dim, self.act_dim)
+
+    def _through_gate(self, packed: jax.Array, obs: np.ndarray, gate: Gate) -> tuple[
+        np.ndarray, np.ndarray, bool, float
+    ]:
+        """(executed, proposed, fired, d) from one packed device result; updates ``gate``."""
         v, k = np.asarray(packed), self.act_dim
-        return v[:k], v[k : 2 * k], float(v[2 * k]), float(v[2 * k + 1])
-
-    def _avoid(self, a: np.ndarray, a_min: np.ndarray) -> np.ndarray:
-        sc = self.cfg.survival
-        if self.user_avoid is not None:
-            return np.clip(np.asarray(self.user_avoid(a), np.float32), -1.0, 1.0)
-        if sc.avoid == "negate":
-            return -a
-        if sc.avoid == "brake":
-            return avoidance.brake(a, sc.brake_throttle_dims, sc.brake_dims, sc.brake_value)
-        return a_min
-
-    def _decide(
-        self, a: np.ndarray, d_prev: float, d_prop: float, a_min: np.ndarray, mem: GateMemory
-    ) -> tuple[np.ndarray, bool, float]:
-        sc = self.cfg.survival
-        has_prev = mem.obs is not None
-        d = d_prev if sc.gate_on == "previous" else d_prop
-        usable = self.gate_ready() and (has_prev or sc.gate_on == "proposed")
-        fired = bool(usable and in_danger(sc.gate, d, mem.reward, sc.threshold))
-        if not has_prev and sc.gate_on == "previous":
-            d = float("nan")
-        return (self._avoid(a, a_min) if fired else a), fired, d
-
-    def _prev(self, mem: GateMemory) -> tuple[np.ndarray, np.ndarray]:
-        if mem.obs is None:
-            return np.zeros(self.obs_dim, np.float32), np.zeros(self.act_dim, np.float32)
-        return mem.obs, mem.act
+        a, raw, a_min = v[:k], v[k : 2 * k], v[2 * k : 3 * k]
+        fired, d = gate.decide(float(v[3 * k]), float(v[3 * k + 1]), self.gate_ready())
+        gate.remember(obs, a)
+        return (self.avoid_fn(a, raw, a_min) if fired else a), a, fired, d
 
     def explore(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
         obs = np.asarray(obs, np.float32)
-        noise, rand_a, warm = self._explore_inputs()
-        po, pa = self._prev(self.mem)
-        packed, self.key = self._so_explore(
-            self.state.actor, self.dstate.params, obs, po, pa, noise, rand_a, warm, self.key
+        noise, pull, rand_a, warm = self._explore_inputs()
+        po, pa = self.gate.previous()
+        packed, self.key, self.dkey = self._so_explore(
+            self.state.actor, self.dstate.params, obs, po, pa, noise, pull, rand_a, warm,
+            self.key, self.dkey,
         )
-        a, a_min, d_prev, d_prop = self._unpack(packed)
-        executed, fired, d = self._decide(a, d_prev, d_prop, a_min, self.mem)
-        self.mem.obs, self.mem.act = obs, a
-        self._proposed = a
+        self._raw = np.asarray(packed)[self.act_dim : 2 * self.act_dim]
+        executed, self._proposed, fired, d = self._through_gate(packed, obs, self.gate)
+        self._fired_now = fired
         self._ep_fired += fired
         if np.isfinite(d):
             self._ep_d.append(d)
         return executed, {"fired": fired, "danger": d}
 
-    def gated_policy(self, obs: np.ndarray, mem: GateMemory) -> tuple[np.ndarray, bool, float]:
-        """Deterministic action through the gate, in environment units; updates ``mem``."""
+    def gated_policy(self, obs: np.ndarray, gate: Gate) -> tuple[np.ndarray, bool, float]:
+        """Deterministic action through ``gate``, in environment units (the caller passes each
+        reward to ``gate.reward``)."""
         obs = np.asarray(obs, np.float32)
-        po, pa = self._prev(mem)
-        packed, self.key = self._so_policy(
-            self.state.actor, self.dstate.params, obs, po, pa, self.key
+        po, pa = gate.previous()
+        packed, self.dkey = self._so_policy(
+            self.state.actor, self.dstate.params, obs, po, pa, self.dkey
         )
-        a, a_min, d_prev, d_prop = self._unpack(packed)
-        executed, fired, d = self._decide(a, d_prev, d_prop, a_min, mem)
-        mem.obs, mem.act = obs, a
+        executed, _, fired, d = self._through_gate(packed, obs, gate)
         return self.to_env(executed), fired, d
 
     def danger_of(self, obs: np.ndarray, act: np.ndarray) -> np.ndarray:
@@ -216,8 +200,17 @@ class SurvivalAgent(Agent):
         return np.asarray(self._predict(self.dstate.params, obs, a))
 
     # -- learning ------------------------------------------------------------------------------
+    def _pair_action(self, executed: np.ndarray) -> np.ndarray:
+        """The action of this step's pair for D: the executed one, or the proposal (``store``)."""
+        if self.cfg.survival.store == "proposed" and self._proposed is not None:
+            return self._proposed
+        return executed
+
     def _stored_action(self, executed: np.ndarray) -> np.ndarray:
-        return self._proposed if self.cfg.survival.store == "proposed" else executed
+        if self._fired_now and self.cfg.survival.store == "executed":
+            return executed
+        # the proposal, as the base agent stores it (before clipping where it stores so)
+        return super()._stored_action(self._pair_action(executed))
 
     def observe(
         self,
@@ -228,14 +221,13 @@ class SurvivalAgent(Agent):
         terminated: bool,
         truncated: bool,
     ) -> None:
-        stored = self._stored_action(action)
         super().observe(obs, action, reward, next_obs, terminated, truncated)
         self._ep_obs.append(np.asarray(obs, np.float32))
-        self._ep_act.append(np.asarray(stored, np.float32))
-        self.mem.reward = float(reward)
+        self._ep_act.append(np.asarray(self._pair_action(action), np.float32))
+        self.gate.reward(reward)
 
     def _dbatch(self) -> dict[str, np.ndarray]:
-        idx = self.rng.integers(0, self.labelled.size, self.cfg.survival.batch_size)
+        idx = self.drng.integers(0, self.labelled.size, self.cfg.survival.batch_size)
         return self.labelled.gather(idx)
 
     def train_step(self) -> None:
@@ -260,7 +252,7 @@ class SurvivalAgent(Agent):
 
     def begin_episode(self) -> None:
         super().begin_episode()
-        self.mem = GateMemory()
+        self.gate.reset()
         self._ep_obs, self._ep_act, self._ep_fired, self._ep_d = [], [], 0, []
 
     def end_episode(
@@ -269,7 +261,9 @@ class SurvivalAgent(Agent):
         """Label the episode's pairs: f_d(i, n) on early termination, 0 (or skip) on survival."""
         n = len(self._ep_obs)
         labelled = 0
-        if n and terminated:
+        # an episode the simulator cut short says nothing about danger: no labels either way
+        failed = bool(info.get("sim_failure"))
+        if n and terminated and not failed:
             y = labels.episode_labels(self.label_fn, n)
             self.labelled.extend(np.stack(self._ep_obs), np.stack(self._ep_act), y)
             self.terminations += 1
@@ -277,7 +271,7 @@ class SurvivalAgent(Agent):
         elif (
             n
             and truncated
-            and not info.get("sim_failure")
+            and not failed
             and (self.cfg.survival.survived == "zero")
         ):
             self.labelled.extend(
@@ -310,6 +304,8 @@ class SurvivalAgent(Agent):
             "labelled": self.labelled.state_dict(),
             "terminations": self.terminations,
             "dloss": None if self._dloss is None else float(self._dloss),
+            "dkey": np.asarray(self.dkey),
+            "drng": self.drng.bit_generator.state,
         }
         return d
 
@@ -322,4 +318,11 @@ class SurvivalAgent(Agent):
         )
         self.labelled.load_state_dict(s["labelled"])
         self.terminations = int(s["terminations"])
+        if "dkey" not in s:
+            raise CheckpointError(
+                "checkpoint was written by sorl before the survival layer had random streams of "
+                "its own (2026-12-12); retrain the run with this version"
+            )
+        self.dkey = jnp.asarray(s["dkey"])
+        self.drng.bit_generator.state = s["drng"]
         self._dloss = None if s["dloss"] is None else jnp.asarray(s["dloss"], jnp.float32)

@@ -1,7 +1,15 @@
-"""Avoidance actions f(a), all in the normalised action box [-1, 1]^k.
+"""Avoidance actions f(a): what the agent executes when the gate fires.
 
-Reflection about the centre of a box [low, high] becomes negation once actions are normalised,
-which is the paper's f(ρ(s) + ε) = -ρ(s) - ε.
+The agent acts in the normalised box [-1, 1]^k; every f here takes and returns normalised
+actions, and says in which units it negates.
+
+- ``paper``: the paper's f(ρ(s) + ε) = -ρ(s) - ε **in the environment's units**, clipped to the
+  action box as the lineage's SCR client clips what it sends. On TORCS (steer in [-1, 1], throttle
+  and brake in [0, 1]) that is (-steer, no throttle, no brake): the car coasts, steering reversed.
+- ``reflect``: reflection about the centre of the box, i.e. -a in normalised units: throttle a
+  becomes brake 1 - a. Not the paper's f (it is what sorl called ``negate`` before 2026-12-12).
+- ``brake``: keep steering, cut the throttle (and press a brake dimension if one is named).
+- ``min-danger``: among the proposal, its reflection and perturbations of it, the one of least D.
 """
 
 from __future__ import annotations
@@ -12,17 +20,23 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-AvoidFn = Callable[[np.ndarray], np.ndarray]
+from sorl.config import SurvivalConfig
+
+AvoidFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+"""f(proposed, proposed before clipping, min-danger candidate) -> executed, all normalised."""
 
 
-def negate(a: jnp.ndarray) -> jnp.ndarray:
-    """The paper's f(a) = -a (reflection about the centre of the action box)."""
-    return -a
+def paper(raw: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """-a in the environment's units, clipped to [low, high]; normalised in and out."""
+    half = (high - low) / 2.0
+    env = low + (np.asarray(raw, np.float32) + 1.0) * half
+    out = np.clip(-env, low, high)
+    return ((out - low) / half - 1.0).astype(np.float32)
 
 
-def reflect(a: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
-    """Reflection about the centre of [low, high], in the environment's own units."""
-    return np.asarray(low) + np.asarray(high) - np.asarray(a)
+def reflect(a: np.ndarray) -> np.ndarray:
+    """Reflection about the centre of the action box: -a in normalised units."""
+    return (-np.asarray(a, np.float32)).astype(np.float32)
 
 
 def brake(
@@ -47,8 +61,32 @@ def min_danger(
     k: int,
     sigma: float,
 ) -> jnp.ndarray:
-    """Among the proposal, its negation and k-2 perturbations of it, the one of lowest D(s, ·)."""
+    """Among the proposal, its reflection and k-2 perturbations of it, the one of lowest D(s, ·).
+    Pure JAX: the agent computes it on the device with the step's other D values."""
     noise = sigma * jax.random.normal(key, (max(k - 2, 0), a.shape[-1]))
     cands = jnp.concatenate([a[None], -a[None], jnp.clip(a[None] + noise, -1.0, 1.0)], 0)
     d = predict(jnp.broadcast_to(obs, (cands.shape[0], obs.shape[-1])), cands)
     return cands[jnp.argmin(d)]
+
+
+def make(
+    sc: SurvivalConfig,
+    low: np.ndarray,
+    high: np.ndarray,
+    user: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> AvoidFn:
+    """The host-side f for ``sc.avoid`` (or a user's f(a) on normalised actions, clipped)."""
+    low = np.asarray(low, np.float32)
+    high = np.asarray(high, np.float32)
+    if user is not None:
+        return lambda a, raw, a_min: np.clip(np.asarray(user(a), np.float32), -1.0, 1.0)
+    if sc.avoid == "paper":
+        return lambda a, raw, a_min: paper(raw, low, high)
+    if sc.avoid in ("reflect", "negate"):
+        return lambda a, raw, a_min: reflect(a)
+    if sc.avoid == "brake":
+        t, b, v = sc.brake_throttle_dims, sc.brake_dims, sc.brake_value
+        return lambda a, raw, a_min: brake(a, t, b, v)
+    if sc.avoid == "min-danger":
+        return lambda a, raw, a_min: np.asarray(a_min, np.float32)
+    raise ValueError(f"unknown avoidance {sc.avoid!r}")
