@@ -59,3 +59,18 @@ def test_evaluate_mean_and_std(pendulum, tmp_path, capsys):
     assert cli.main(["evaluate", str(tmp_path / "r"), "--episodes", "2"]) == 0
     out = capsys.readouterr().out
     assert re.search(r"return -?[\d.]+ \+/- [\d.]+ over 2 episode", out), out
+
+
+def test_act_through_the_gate(pendulum, tmp_path):
+    agent = _trained(pendulum, tmp_path)
+    obs, _ = pendulum.reset(seed=0)
+    a = agent.act(obs, deterministic=True, gate=True)
+    assert pendulum.action_space.contains(a)
+    own = agent.new_gate()
+    b = agent.act(obs, gate=own)
+    own.reward(1.0)
+    assert pendulum.action_space.contains(b)
+    assert own.obs is not None  # the gate remembered this step for the next
+    base = sorl.make_agent("ddpg", pendulum, **SMALL)
+    with pytest.raises(ConfigError, match="no survival gate"):
+        base.act(obs, gate=True)
