@@ -58,11 +58,11 @@ _CLAIM_KINDS = ("faster", "insensitive")
 _OWNED = {
     "algo", "env", "env_kwargs", "seed", "episodes", "steps", "run_dir", "eval_every",
     "eval_episodes", "stop_after_evals", "stop_return", "trace_every", "checkpoint_every",
-    "progress", "tensorboard", "log_every_s",
+    "progress", "tensorboard", "log_every_s", "stop_at_unix",
 }  # fmt: skip
 # Bookkeeping settings added after results were committed: left out of the run ids and the plan
 # hash, so those results stay valid (a new setting would otherwise change every hash).
-_ADDED_BOOKKEEPING = ("log_every_s", "checkpoint_minutes")
+_ADDED_BOOKKEEPING = ("log_every_s", "checkpoint_minutes", "stop_at_unix")
 _ADDED_SETTINGS = (
     ("ddpg", "critic", "concat"),
     ("ddpg", "store_unclipped", False),
@@ -184,6 +184,16 @@ class Grid:
 
 
 # -- identity --------------------------------------------------------------------------------
+def _without_added(cfg: dict[str, Any]) -> dict[str, Any]:
+    """``cfg`` less the algorithm settings added later whose value computes what runs computed
+    before them, so that committed runs keep their ids; any other value is a new computation."""
+    out = dict(cfg)
+    for section, key, old in _ADDED_SETTINGS:
+        if isinstance(out.get(section), dict) and out[section].get(key, old) == old:
+            out[section] = {k: v for k, v in out[section].items() if k != key}
+    return out
+
+
 def _identity(cfg: dict[str, Any]) -> dict[str, Any]:
     """The settings that change what a run computes: bookkeeping and unused sections dropped."""
     base = cfg["algo"].removeprefix("so-")
@@ -195,11 +205,7 @@ def _identity(cfg: dict[str, Any]) -> dict[str, Any]:
     for section in ("ddpg", "td3", "sac"):
         if section != base:
             out.pop(section, None)
-    # Algorithm settings added later whose value here computes what runs computed before them:
-    # left out, so committed runs keep their ids; any other value is a new computation.
-    for section, key, old in _ADDED_SETTINGS:
-        if section in out and out[section].get(key, old) == old:
-            out[section] = {k: v for k, v in out[section].items() if k != key}
+    out = _without_added(out)
     if not cfg["algo"].startswith("so-"):
         out.pop("survival", None)
     else:
