@@ -207,6 +207,9 @@ class TrainConfig:
     """Write checkpoints/latest.pkl every this many episodes (and always at the end, on Ctrl-C)."""
     checkpoint_minutes: float = 10.0
     """Also checkpoint at the first episode end this many minutes after the last one (0: off)."""
+    stop_at_unix: float = 0.0
+    """Stop cleanly at the first episode end after this Unix time (s), with a checkpoint and
+    without a summary, so the run is resumable (0: never). Set by sorl reproduce --time-budget."""
     stop_after_evals: int = 0
     """Stop once this many consecutive evaluations survived with stop_return or more (0: never)."""
     stop_return: float = math.inf
@@ -390,6 +393,9 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         raise ConfigError(f"seed must be <= {_SEED_MAX} (it seeds 32-bit RNGs), got {cfg.seed}")
     if not (cfg.checkpoint_minutes >= 0 and math.isfinite(cfg.checkpoint_minutes)):
         raise ConfigError(f"checkpoint_minutes must be >= 0 (0: off), got {cfg.checkpoint_minutes}")
+    if not (cfg.stop_at_unix >= 0 and math.isfinite(cfg.stop_at_unix)):
+        raise ConfigError(f"stop_at_unix must be a Unix time >= 0 (0: never), got "
+                          f"{cfg.stop_at_unix}")
     if cfg.eval_every > 0 and cfg.eval_episodes < 1:
         raise ConfigError(
             "eval_episodes must be >= 1 while evaluations are on; pass --eval-episodes N or "

@@ -22,6 +22,8 @@ from sorl.errors import EnvError, NonFiniteLossError
 from sorl.runlog import CsvLog, JsonLines, Scalars, read_jsonl
 
 CKPT = Path("checkpoints") / "latest.pkl"
+#: stop_reason of a run stopped at ``stop_at_unix``: checkpointed, no summary.json, resumable.
+DEADLINE = "deadline"
 
 
 @dataclasses.dataclass
@@ -176,7 +178,11 @@ def run(
     else:
         episodes_log.truncate(0)
         evals_log.truncate(0)
-    checkpoint.write_bytes_atomic(rd / "config.toml", dump_toml(cfg).encode())
+    # A deadline belongs to this session, not to the run: an interrupted and resumed run keeps
+    # the config.toml of one never stopped.
+    checkpoint.write_bytes_atomic(
+        rd / "config.toml", dump_toml(dataclasses.replace(cfg, stop_at_unix=0.0)).encode()
+    )
     scalars = Scalars(
         rd / "tb" if cfg.tensorboard else None, purge_step=prog.step if resume else None
     )
@@ -202,6 +208,10 @@ def run(
     last_eval: dict[str, Any] | None = prog.last_eval
     try:
         while _budget_left(cfg, prog) and not prog.done:
+            if cfg.stop_at_unix and time.time() >= cfg.stop_at_unix:
+                # a clean stop between episodes: checkpointed below, no summary (resumable)
+                prog.stop_reason = DEADLINE
+                break
             rec = _episode(agent, env, cfg, prog, rd, bar.tick)
             if rec.pop("interrupted", False):
                 raise KeyboardInterrupt
@@ -245,9 +255,9 @@ def run(
             if due or late:
                 save()
                 saved_at = time.monotonic()
-        if not prog.stop_reason:
-            prog.stop_reason = "budget"
-        prog.done = True
+        if prog.stop_reason != DEADLINE:
+            prog.stop_reason = prog.stop_reason or "budget"
+            prog.done = True
     except KeyboardInterrupt:
         prog.stop_reason = "interrupted"
         prog.wall_s = time.perf_counter() - t0
@@ -294,9 +304,10 @@ def run(
     }
     if agent.survival:
         summary.update(_gate_summary(prog))
-    checkpoint.write_bytes_atomic(
-        rd / "summary.json", (json.dumps(summary, indent=2) + "\n").encode()
-    )
+    if prog.stop_reason != DEADLINE:  # summary.json marks a run complete
+        checkpoint.write_bytes_atomic(
+            rd / "summary.json", (json.dumps(summary, indent=2) + "\n").encode()
+        )
     return summary
 
 

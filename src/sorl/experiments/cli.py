@@ -53,9 +53,27 @@ def reproduce_main(argv: list[str]) -> int:
     p.add_argument("--commit", action="store_true",
                    help="git-commit each run's results (logs, summary, traces) as it ends, and "
                         "the report at the end; --results must be inside the repository")
+    when = p.add_mutually_exclusive_group()
+    when.add_argument("--time-budget", metavar="DURATION", default=None,
+                      help="run in a piece of this long (90m, 2h, 1h30m, 3600s, or seconds): "
+                           "start a run only when its pessimistic predicted duration fits, stop "
+                           "runs in flight with a checkpoint before the end, exit 3 when runs "
+                           "are left (run the same command again to go on)")
+    when.add_argument("--until", metavar="TIME", default=None,
+                      help="as --time-budget, up to TIME: HH:MM (local, today) or an ISO "
+                           "datetime (2026-12-20T21:30)")
     ns = p.parse_args(argv)
     if ns.workers < 1:
         p.error("--workers must be >= 1")
+    import time
+
+    from sorl.experiments import budget as bud
+
+    try:
+        stop_at = (time.time() + bud.parse_duration(ns.time_budget) if ns.time_budget
+                   else bud.parse_until(ns.until) if ns.until else 0.0)
+    except bud.BudgetError as e:
+        return _fail("sorl reproduce", e)
     from sorl.experiments.grid import load_grids
     from sorl.experiments.runner import command_line, run_grids
 
@@ -70,7 +88,8 @@ def reproduce_main(argv: list[str]) -> int:
         res = run_grids(grids, Path(ns.results), ns.preset, workers=ns.workers,
                         ray_address=ns.ray, command=command_line(["reproduce", *argv]),
                         progress=not ns.no_progress, rate_fn=rate, commit=ns.commit,
-                        reuse=tuple(Path(d) for d in ns.reuse), pin=not ns.no_pin)
+                        reuse=tuple(Path(d) for d in ns.reuse), pin=not ns.no_pin,
+                        stop_at=stop_at)
     except SorlError as e:
         return _fail("sorl reproduce", e)
     except KeyboardInterrupt:
@@ -79,6 +98,14 @@ def reproduce_main(argv: list[str]) -> int:
         return 130
     print(f"sorl reproduce: {res.done} run(s) trained, {res.skipped} already complete, "
           f"{len(res.failed)} failed, {res.wall_s:.0f} s", file=sys.stderr)
+    if stop_at:
+        complete = res.done + res.skipped
+        print(f"sorl reproduce: time budget: {complete} run(s) complete, {len(res.stopped)} "
+              f"in flight with a checkpoint (resumable), {len(res.not_started)} not started"
+              + (f", {len(res.failed)} failed" if res.failed else "")
+              + (f"; the rest needs up to {bud.clock(res.left_s)} at {ns.workers} at a time "
+                 "(pessimistic): run the same command again to go on" if res.undone else ""),
+              file=sys.stderr)
     if not ns.no_report:
         from sorl.experiments.report import write_report
 
@@ -93,7 +120,8 @@ def reproduce_main(argv: list[str]) -> int:
         err = commit_paths(result_paths(Path(ns.results)), f"results: {Path(ns.results).name}")
         if err:
             print(f"sorl reproduce: results not committed: {err}", file=sys.stderr)
-    return 1 if res.failed else 0
+    # 3: the budget left runs to do, none failed; 1 (failures) takes precedence
+    return 1 if res.failed else 3 if res.undone else 0
 
 
 def report_main(argv: list[str]) -> int:

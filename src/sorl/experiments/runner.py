@@ -12,6 +12,10 @@ A run is complete when its ``summary.json`` exists. Runs are content-addressed
 With ``commit=True`` (``sorl reproduce --commit``) each run's small result files (logs, summary,
 traces; not checkpoints or TensorBoard events) are committed to the git repository that holds
 the results directory as the run ends, so a grid that runs for days keeps what it finished.
+
+With ``stop_at`` (``--time-budget``/``--until``) a run starts only when its pessimistic predicted
+duration fits (:mod:`sorl.experiments.budget`), and runs in flight stop at an episode end before
+it with a checkpoint (state ``stopped``, resumable, not committed as complete).
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ from typing import Any
 
 from sorl.checkpoint import write_bytes_atomic
 from sorl.errors import SorlError
+from sorl.experiments import budget as bud
 from sorl.experiments.grid import Grid, RunSpec
 
 MANIFEST = "manifest.json"
@@ -367,7 +372,7 @@ class RunState:
     budget: int
     attempts: int = 0
     errors: list[str] = field(default_factory=list)
-    state: str = "pending"  # pending | running | done | failed | skipped
+    state: str = "pending"  # pending | running | done | failed | skipped | stopped | unstarted
 
 
 @dataclass
@@ -380,6 +385,16 @@ class GridResult:
     reused: list[str] = field(default_factory=list)
     wall_s: float = 0.0
     interrupted: bool = False
+    #: With a time budget: runs stopped with a checkpoint (resumable), runs not started, and
+    #: the predicted wall time of the rest at ``workers`` runs at a time (pessimistic).
+    stopped: list[str] = field(default_factory=list)
+    not_started: list[str] = field(default_factory=list)
+    left_s: float = 0.0
+
+    @property
+    def undone(self) -> bool:
+        """The time budget left runs to do (exit status 3 of ``sorl reproduce``)."""
+        return bool(self.stopped or self.not_started)
 
 
 def unique_runs(grids: list[Grid]) -> list[RunSpec]:
@@ -405,12 +420,18 @@ def run_grids(
     commit: bool = False,
     reuse: tuple[Path, ...] = (),
     pin: bool = True,
+    stop_at: float = 0.0,
+    startup_s: float = bud.STARTUP_S,
+    slack_s: float = bud.STOP_SLACK_S,
+    fallback_rate: float = bud.FALLBACK_STEPS_PER_S,
 ) -> GridResult:
     """Run every run of ``grids`` into ``results`` (see the module docstring).
 
     ``reuse``: other results directories whose complete runs with the same run id (the same
     configuration, see :func:`sorl.experiments.grid.run_id`) are copied instead of trained.
     ``pin``: give each local worker its own cores (see :func:`cpu_slots`).
+    ``stop_at``: the Unix time the budget ends (0: none); ``startup_s``, ``slack_s`` and
+    ``fallback_rate`` are the prediction's constants (:mod:`sorl.experiments.budget`).
     """
     manifest = prepare_results(results, grids, preset)
     for d in reuse:
@@ -435,6 +456,8 @@ def run_grids(
         "matmul_flops": rate,
         "finished": False,
     }
+    if stop_at:
+        inv["stop_at"] = dt.datetime.fromtimestamp(stop_at, dt.UTC).isoformat(timespec="seconds")
     manifest["invocations"].append(inv)
     write_manifest(results, manifest)
     budgets = {r.run_id: int(r.config["episodes"]) for r in unique_runs(grids)}
@@ -449,6 +472,35 @@ def run_grids(
             out.skipped += 1
     t0 = time.perf_counter()
     view = _View(states, progress)
+    rates = bud.measure(results, fallback_rate)
+
+    def predicted(s: RunState) -> float:
+        # a run resumes from its checkpoint; without one (a new machine) it starts again
+        resumes = (s.dir / "checkpoints" / "latest.pkl").exists()
+        done = _lines(s.dir / "episodes.jsonl") if resumes else 0
+        return bud.predict_s(s.spec.config, done, rates, startup_s)
+
+    def margin(s: RunState) -> float:
+        return bud.stop_margin_s(s.spec.config, rates, slack_s)
+
+    def take() -> RunState | None:
+        """The next queued run whose prediction fits in the budget; the ones before it that do
+        not fit never will (time only runs out, and predictions only grow) and are dropped."""
+        while queue:
+            s = queue.pop(0)
+            need, left = predicted(s) + margin(s), stop_at - time.time()
+            if need <= left:
+                return s
+            s.state = "unstarted"
+            out.not_started.append(s.spec.run_id)
+            view.log(f"not started {s.spec.run_id}: needs up to {bud.clock(need)}, "
+                     f"{bud.clock(left)} left")
+        return None
+
+    if stop_at:
+        view.log(f"time budget: until {time.strftime('%H:%M:%S', time.localtime(stop_at))} "
+                 f"({bud.clock(stop_at - time.time())} left); predicting with "
+                 f"{rates.describe()}")
 
     def keep(s: RunState, how: str = "") -> None:
         if not commit:
@@ -472,12 +524,21 @@ def run_grids(
     try:
         while queue or running:
             while queue and len(running) < workers:
-                s = queue.pop(0)
+                if stop_at:
+                    got = take()
+                    if got is None:
+                        break
+                    s = got
+                else:
+                    s = queue.pop(0)
                 s.attempts += 1
                 s.state = "running"
                 s.dir.mkdir(parents=True, exist_ok=True)
                 slot = free.pop(0)
-                task = {"run_dir": str(s.dir), "config": s.spec.config,
+                config = s.spec.config
+                if stop_at:  # stop_at_unix is bookkeeping: the run id does not change
+                    config = {**config, "stop_at_unix": stop_at - margin(s)}
+                task = {"run_dir": str(s.dir), "config": config,
                         "results": str(results), "token": token, "cpus": slots[slot],
                         "workers": workers, "matmul_flops": rate}
                 h = backend.submit(task)
@@ -505,6 +566,15 @@ def run_grids(
                     continue
                 for rel, data in (res.get("files") or {}).items():
                     write_bytes_atomic(s.dir / rel, data)
+                if res["summary"].get("stop_reason") == "deadline":
+                    # not complete (no summary.json), so not committed as such: resumable
+                    s.state = "stopped"
+                    out.stopped.append(s.spec.run_id)
+                    _write_status(s)
+                    view.log(f"[yellow]stopped[/] {s.spec.run_id} at the time budget after "
+                             f"{res['summary']['episodes']} episodes, checkpoint kept "
+                             "(resumable)")
+                    continue
                 s.state = "done"
                 out.done += 1
                 _write_status(s)
@@ -512,6 +582,7 @@ def run_grids(
                 view.log(f"done  {s.spec.run_id}: {sm['episodes']} episodes, "
                          f"{sm['stop_reason']}, {sm['wall_s']:.0f} s")
                 keep(s)
+                rates = bud.measure(results, fallback_rate)
             view.update()
     except KeyboardInterrupt:
         # The workers got the same SIGINT: each saves its checkpoint; wait for them.
@@ -524,6 +595,12 @@ def run_grids(
         inv.update(wall_s=round(out.wall_s, 1), finished=not out.interrupted,
                    runs_done=out.done, runs_skipped=out.skipped, runs_failed=out.failed,
                    runs_reused=out.reused)
+        if stop_at:
+            preds = [predicted(s) for s in states if s.state in ("stopped", "unstarted")]
+            # the longest run, or the runs packed on the workers, whichever is longer
+            out.left_s = max(max(preds), sum(preds) / workers) if preds else 0.0
+            inv.update(runs_stopped=out.stopped, runs_not_started=out.not_started,
+                       predicted_left_s=round(out.left_s))
         write_manifest(results, manifest)
     return out
 
@@ -557,8 +634,10 @@ def _copy_from(reuse: tuple[Path, ...], s: RunState) -> bool:
 
 
 def _write_status(s: RunState) -> None:
-    status = {"run_id": s.spec.run_id, "state": s.state, "attempts": s.attempts,
-              "errors": s.errors}
+    status: dict[str, Any] = {"run_id": s.spec.run_id, "state": s.state,
+                              "attempts": s.attempts, "errors": s.errors}
+    if s.state == "stopped":  # by the time budget, with its checkpoint: not a failure
+        status["resumable"] = True
     write_bytes_atomic(s.dir / "status.json", (json.dumps(status, indent=2) + "\n").encode())
 
 
@@ -595,7 +674,7 @@ class _View:
         for s in self.states:
             n = _lines(s.dir / "episodes.jsonl")
             eps += n
-            if s.state in ("done", "skipped", "failed"):
+            if s.state in ("done", "skipped", "failed", "stopped", "unstarted"):
                 runs += 1
                 total += n  # a finished run's unused budget is not coming
             else:
