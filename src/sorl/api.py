@@ -27,6 +27,7 @@ RESUMABLE = {
     "eval_every",
     "checkpoint_every",
     "checkpoint_minutes",
+    "stop_at_unix",
     "log_every_s",
 }
 
