@@ -28,7 +28,7 @@ def test_run_name_says_the_variant():
     so = api.default_run_dir(api.make_config("so-ddpg", gate="threshold", avoid="negate",
                                              env="sorl/TorcsLaneKeeping-v0", seed=2))
     name = so.split("/")[-1]
-    assert name.startswith("so-ddpg-threshold-negate-sorl-TorcsLaneKeeping-v0-s2-"), name
+    assert name.startswith("so-ddpg-threshold-fnegate-sorl-TorcsLaneKeeping-v0-s2-"), name
     assert re.fullmatch(r"[A-Za-z0-9._-]+", name)
     assert api.default_run_dir(api.make_config("td3")).split("/")[-1].startswith(
         "td3-InvertedPendulum-v5-s0-"

@@ -210,11 +210,12 @@ def check_run_dir_writable(run_dir: str | Path) -> None:
 
 
 def default_run_dir(cfg: TrainConfig) -> str:
-    """``runs/ALGO[-GATE-AVOID]-ENV-sSEED-TIME``: an SO run's name says its gate and avoidance
-    (``so-ddpg-threshold-negate-InvertedPendulum-v5-s0-20260101-120000``)."""
+    """``runs/ALGO[-GATE-fAVOID]-ENV-sSEED-TIME``: an SO run's name says its gate and avoidance
+    (``so-ddpg-threshold-fpaper-InvertedPendulum-v5-s0-20260101-120000``; the ``f`` keeps the
+    paper's gate and the paper's f apart)."""
     parts = [cfg.algo]
     if cfg.survival_enabled:
-        parts += [cfg.survival.gate, cfg.survival.avoid]
+        parts += [cfg.survival.gate, "f" + cfg.survival.avoid]
     parts += [cfg.env, f"s{cfg.seed}", time.strftime("%Y%m%d-%H%M%S")]
     name = re.sub(r"[^A-Za-z0-9._-]+", "-", "-".join(parts))
     return str(Path("runs") / name)
