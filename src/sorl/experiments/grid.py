@@ -52,8 +52,9 @@ _TOP = {
 }
 _PRESET_KEYS = set(_TOP) - {"name", "variant", "claim", "preset", "title"}
 _VARIANT_KEYS = {"name", "algo", "reward", "settings", "label"}
-_CLAIM_KEYS = {"id", "text", "kind", "pairs", "variants", "baseline"}
-_CLAIM_KINDS = ("faster", "insensitive")
+_CLAIM_KEYS = {"id", "text", "kind", "pairs", "variants", "baseline", "alpha", "correction"}
+_CLAIM_KINDS = ("faster", "insensitive", "survival")
+_CORRECTIONS = ("holm", "none")
 # Settings the grid structure owns: giving them in [settings] would silently fight the grid.
 _OWNED = {
     "algo", "env", "env_kwargs", "seed", "episodes", "steps", "run_dir", "eval_every",
@@ -103,6 +104,18 @@ class Claim:
     pairs: tuple[tuple[str, str], ...] = ()
     variants: tuple[str, ...] = ()
     baseline: str = ""
+    # "survival": the verdict rule, fixed in the grid file (docs/metrics.md)
+    alpha: float = 0.05
+    correction: str = "holm"
+
+    def plan(self) -> dict[str, Any]:
+        """What the plan hash sees: the rule fields only where they mean something, so that
+        grids written before them keep their hash."""
+        d = dataclasses.asdict(self)
+        if self.kind != "survival":
+            d.pop("alpha")
+            d.pop("correction")
+        return d
 
 
 @dataclass(frozen=True)
@@ -178,7 +191,7 @@ class Grid:
                 for v in self.variants
             ],
             "variants": [v.name for v in self.variants],
-            "claims": [dataclasses.asdict(c) for c in self.claims],
+            "claims": [c.plan() for c in self.claims],
         }
         return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
 
@@ -457,7 +470,19 @@ def _claim(where: str, i: int, c: Any, names: set[str]) -> Claim:
         raise GridError(f"{w}: a 'faster' claim needs pairs = [[improved, baseline], ...]")
     if c["kind"] == "insensitive" and (len(variants) < 2 or not baseline):
         raise GridError(f"{w}: an 'insensitive' claim needs variants (>= 2) and a baseline")
-    return Claim(int(c["id"]), str(c["text"]), str(c["kind"]), pairs, variants, baseline)  # type: ignore[arg-type]
+    if c["kind"] == "survival" and not pairs:
+        raise GridError(f"{w}: a 'survival' claim needs pairs = [[arm, baseline], ...]")
+    if c["kind"] != "survival" and ("alpha" in c or "correction" in c):
+        raise GridError(f"{w}: alpha and correction belong to a 'survival' claim; remove them")
+    alpha = c.get("alpha", 0.05)
+    if isinstance(alpha, bool) or not isinstance(alpha, (int, float)) or not 0 < alpha < 1:
+        raise GridError(f"{w}: alpha must be a number between 0 and 1, got {alpha!r}")
+    correction = c.get("correction", "holm")
+    if correction not in _CORRECTIONS:
+        raise GridError(f"{w}: correction must be one of {', '.join(_CORRECTIONS)}, got "
+                        f"{correction!r}")
+    return Claim(int(c["id"]), str(c["text"]), str(c["kind"]), pairs, variants, baseline,  # type: ignore[arg-type]
+                 float(alpha), str(correction))
 
 
 def load_grids(which: str, preset: str, seeds: int | None = None) -> list[Grid]:

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from sorl.experiments import metrics, stats
+from sorl.experiments import survival_stats as ss
 from sorl.experiments.runner import ResultsError, git_commit, machine, read_manifest
 from sorl.runlog import read_jsonl
 
@@ -344,12 +345,119 @@ def claim_verdicts(claims: list[dict[str, Any]], variants: dict[str, VariantData
                     pf = stats.probability_of_improvement(fa, fb, reps=reps)
                     details.append(f"{a} vs {b}, final return: P({a} > {b}) = {pf.fmt(2)}")
             v = parts[0] if len(parts) == 1 else stats.all_of(parts, "every reward")
+        elif c["kind"] == "survival":
+            v = survival_verdict(survival_comparisons(c, variants))
         else:
             shapes = {n: variants[n].conv() for n in c["variants"]}
             b = variants[c["baseline"]]
             v = stats.insensitive_verdict(shapes, (b.name, *b.conv()), reps=reps)
         out.append((c, v, details))
     return out
+
+
+# -- survival claims -------------------------------------------------------------------------
+def survival_comparisons(c: dict[str, Any], variants: dict[str, VariantData]
+                         ) -> list[ss.Comparison]:
+    """The comparisons of a ``survival`` claim on episodes to convergence censored at the
+    budget H, by the rule of the grid file (alpha, correction)."""
+    pairs = [tuple(p) for p in c["pairs"]]
+    names = list(dict.fromkeys(n for p in pairs for n in p))
+    horizon = max(variants[n].budget for n in names)
+    arms = {n: variants[n].conv() for n in names}
+    return ss.compare(arms, pairs, horizon, alpha=float(c.get("alpha", 0.05)),  # type: ignore[arg-type]
+                      correction=str(c.get("correction", "holm")))
+
+
+def survival_verdict(cs: list[ss.Comparison]) -> stats.Verdict:
+    """Supported if every comparison is, not supported if none is, else which ones are."""
+    parts = "; ".join(f"{x.arm} vs {x.baseline}: {x.verdict} (log-rank p {_p(x.p_logrank)}, "
+                      f"adjusted {_p(x.p_holm)})" for x in cs)
+    yes = [f"{x.arm} vs {x.baseline}" for x in cs if x.verdict == ss.SUPPORTED]
+    if len(yes) == len(cs):
+        return stats.Verdict(stats.SUPPORTED, parts)
+    if not yes:
+        return stats.Verdict(stats.NOT_SUPPORTED, parts)
+    return stats.Verdict(f"supported for {', '.join(yes)} only", parts)
+
+
+def _p(p: float) -> str:
+    return "—" if p is None or not math.isfinite(p) else f"{p:.3g}"
+
+
+def fig_km(gname: str, c: dict[str, Any], variants: dict[str, VariantData], out: Path
+           ) -> Path | None:
+    """Kaplan-Meier curves of P(not yet converged) per arm of a survival claim, one step curve
+    each, censored runs as + marks on their curve."""
+    names = list(dict.fromkeys(n for p in c["pairs"] for n in p))
+    vs = [variants[n] for n in names if variants[n].done]
+    if not vs:
+        return None
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=110)
+    horizon = max(v.budget for v in vs)
+    for i, v in enumerate(vs):
+        t, conv = v.conv()
+        x, s = ss.km_steps(t, conv, horizon)
+        col = _COLOURS[i % len(_COLOURS)]
+        ax.step(x, s, where="post", color=col, lw=1.6,
+                label=f"{v.name} ({sum(conv)}/{len(conv)} converged)")
+        cens = np.asarray([ti for ti, k in zip(t, conv, strict=True) if not k], np.float64)
+        if cens.size:
+            ax.plot(cens, ss.survival(t, conv, cens), ls="none", marker="+", ms=10, mew=1.4,
+                    color=col)
+    ax.set_xlim(0, horizon * 1.02)
+    ax.set_ylim(-0.02, 1.05)
+    ax.set_xlabel("training episodes")
+    ax.set_ylabel("P(not yet converged)")
+    ax.set_title(f"{gname}, claim {c['id']}: Kaplan-Meier, censored at H = {horizon} (+)",
+                 fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower left")
+    fig.tight_layout()
+    p = out / f"{gname}-km-claim{c['id']}.png"
+    fig.savefig(p)
+    plt.close(fig)
+    return p
+
+
+def survival_lines(gname: str, c: dict[str, Any], variants: dict[str, VariantData],
+                   figs: Path, reps: int) -> list[str]:
+    """The Kaplan-Meier figure and the table of a survival claim."""
+    if any(not variants[n].done for n in _claim_variants(c)):
+        return [f"Claim {c['id']}: no survival analysis yet (a variant has no complete run).", ""]
+    cs = survival_comparisons(c, variants)
+    horizon = max(variants[n].budget for p in c["pairs"] for n in p)
+    corr = str(c.get("correction", "holm"))
+    lines = [f"Claim {c['id']} ({c['text']}): episodes to convergence censored at H = "
+             f"{horizon}; rule fixed in the grid file: supported when the one-sided log-rank p"
+             + (" (Holm-adjusted over the comparisons)" if corr == "holm" else "")
+             + f" < {c.get('alpha', 0.05)}.", "",
+             "| comparison | n | converged by H | median episodes | RMST at H | "
+             "RMST difference [95% CI] | log-rank Z | log-rank p (one-sided) | Fisher p "
+             f"(one-sided) | {'Holm-adjusted p' if corr == 'holm' else 'p used'} | "
+             "P(converges faster), description | verdict |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+
+    def med(x: float | None) -> str:
+        return "not reached" if x is None else f"{x:.0f}"
+
+    for x in cs:
+        (xa, ca), (xb, cb) = variants[x.arm].conv(), variants[x.baseline].conv()
+        if any(ca) or any(cb):
+            pi = stats.probability_of_improvement(xa, xb, lower_is_better=True,
+                                                  reps=reps).fmt(2)
+        else:
+            pi = "—"
+        lines.append(
+            f"| {x.arm} vs {x.baseline} | {x.n[0]} / {x.n[1]} | {x.converged[0]} / "
+            f"{x.converged[1]} | {med(x.median[0])} / {med(x.median[1])} | {x.rmst[0]:.0f} / "
+            f"{x.rmst[1]:.0f} | {x.rmst_diff.fmt(0)} | {_f(x.z, 2)} | {_p(x.p_logrank)} | "
+            f"{_p(x.p_fisher)} | {_p(x.p_holm)} | {pi} | **{x.verdict}** |")
+    lines.append("")
+    p = fig_km(gname, c, variants, figs)
+    if p is not None:
+        lines += [f"![{p.stem}](figures/{p.name})", ""]
+    return lines
 
 
 def _claim_variants(c: dict[str, Any]) -> list[str]:
@@ -434,7 +542,9 @@ def write_report(results: Path, reps: int | None = None) -> Path:
         for c, v, det in claim_verdicts(m["grids"][gname].get("claims", []), vs, reps):
             verdicts.append((gname, c, v, det))
     lines += ["## Claims", "",
-              "Verdicts from the 95% bootstrap intervals; rules in `docs/metrics.md`.", ""]
+              "Verdicts by the rules in `docs/metrics.md`: 95% bootstrap intervals; survival "
+              "claims: the one-sided log-rank test at the grid file's alpha and correction.",
+              ""]
     if not verdicts:
         lines.append("No claim is attached to these grids.")
     for gname, c, v, _det in sorted(verdicts, key=lambda t: t[1]["id"]):
@@ -454,6 +564,9 @@ def write_report(results: Path, reps: int | None = None) -> Path:
         det = list(dict.fromkeys(d for gn, _c, _v, ds in verdicts if gn == gname for d in ds))
         if det:
             lines += [f"- {d}" for d in det] + [""]
+        for c in g.get("claims", []):
+            if c["kind"] == "survival":
+                lines += survival_lines(gname, c, vs, figs, reps)
         for fig in (fig_curves(gname, vs, figs), fig_convergence(gname, vs, figs)):
             if fig is not None:
                 lines += [f"![{fig.stem}](figures/{fig.name})", ""]

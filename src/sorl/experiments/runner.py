@@ -95,7 +95,8 @@ def _grid_entry(g: Grid) -> dict[str, Any]:
         },
         "claims": [
             {"id": c.id, "text": c.text, "kind": c.kind, "pairs": [list(p) for p in c.pairs],
-             "variants": list(c.variants), "baseline": c.baseline}
+             "variants": list(c.variants), "baseline": c.baseline,
+             **({"alpha": c.alpha, "correction": c.correction} if c.kind == "survival" else {})}
             for c in g.claims
         ],
     }
