@@ -29,11 +29,13 @@ def reproduce_main(argv: list[str]) -> int:
                 epilog="grids (experiments/*.toml): fig5 (DDPG against SO-DDPG, rewards A and "
                        "B), fig6 (SO-DDPG with gaussian, step and ramp labels, and DDPG), gate "
                        "(the paper's gate against the threshold gate), avoid (the threshold gate "
-                       "with f(a) = -a and with a throttle cut), all (fig5 and fig6). presets: "
+                       "with the box reflection and with a throttle cut), fidelity (the "
+                       "lineage's noise and critic, the literal f), confirm (the confirmatory "
+                       "grid, docs/results/confirm/PROTOCOL.md), all (fig5 and fig6). presets: "
                        "quick (CI-sized, minutes), small (2 seeds, 150 episodes per run), paper "
                        "(5 seeds, 2000 episodes: days on 2 cores).")
-    p.add_argument("grid", help="fig5, fig6, gate, avoid, all (fig5 + fig6), or a path to a "
-                                "grid .toml file")
+    p.add_argument("grid", help="fig5, fig6, gate, avoid, fidelity, confirm, all (fig5 + fig6), "
+                                "or a path to a grid .toml file")
     p.add_argument("--preset", default="paper",
                    help="a preset of the grid file: quick, small or paper (default: paper)")
     p.add_argument("--seeds", type=int, default=None, help="seeds per variant (default: grid's)")
