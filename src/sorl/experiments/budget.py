@@ -101,12 +101,16 @@ class Rates:
                 "run(s))")
 
 
-def measure(results: Path, fallback_rate: float = FALLBACK_STEPS_PER_S) -> Rates:
+def measure(
+    results: Path, fallback_rate: float = FALLBACK_STEPS_PER_S, prior: tuple[Path, ...] = ()
+) -> Rates:
     """The slowest training rate and the longest mean episode of the complete runs (those with
-    ``summary.json``) under ``results/runs``."""
+    ``summary.json``) under ``results/runs`` and under each ``prior`` results directory
+    (``--rates-from``: runs of another grid on the same env, for a first piece that has none)."""
     rates: list[float] = []
     lengths: list[float] = []
-    for p in (results / "runs").glob("*/summary.json"):
+    summaries = [p for d in (results, *prior) for p in (d / "runs").glob("*/summary.json")]
+    for p in summaries:
         try:
             s = json.loads(p.read_text())
             steps, wall, eps = float(s["steps"]), float(s["wall_s"]), float(s["episodes"])

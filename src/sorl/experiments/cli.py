@@ -64,6 +64,10 @@ def reproduce_main(argv: list[str]) -> int:
     when.add_argument("--until", metavar="TIME", default=None,
                       help="as --time-budget, up to TIME: HH:MM (local, today) or an ISO "
                            "datetime (2026-12-20T21:30)")
+    p.add_argument("--rates-from", metavar="DIR", action="append", default=[],
+                   help="with --time-budget/--until: also predict from the complete runs of "
+                        "results directory DIR (another grid on the same env), for a first "
+                        "piece that has none of its own (repeatable)")
     ns = p.parse_args(argv)
     if ns.workers < 1:
         p.error("--workers must be >= 1")
@@ -91,7 +95,7 @@ def reproduce_main(argv: list[str]) -> int:
                         ray_address=ns.ray, command=command_line(["reproduce", *argv]),
                         progress=not ns.no_progress, rate_fn=rate, commit=ns.commit,
                         reuse=tuple(Path(d) for d in ns.reuse), pin=not ns.no_pin,
-                        stop_at=stop_at)
+                        stop_at=stop_at, rates_from=tuple(Path(d) for d in ns.rates_from))
     except SorlError as e:
         return _fail("sorl reproduce", e)
     except KeyboardInterrupt:

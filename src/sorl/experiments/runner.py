@@ -425,6 +425,7 @@ def run_grids(
     startup_s: float = bud.STARTUP_S,
     slack_s: float = bud.STOP_SLACK_S,
     fallback_rate: float = bud.FALLBACK_STEPS_PER_S,
+    rates_from: tuple[Path, ...] = (),
 ) -> GridResult:
     """Run every run of ``grids`` into ``results`` (see the module docstring).
 
@@ -432,7 +433,8 @@ def run_grids(
     configuration, see :func:`sorl.experiments.grid.run_id`) are copied instead of trained.
     ``pin``: give each local worker its own cores (see :func:`cpu_slots`).
     ``stop_at``: the Unix time the budget ends (0: none); ``startup_s``, ``slack_s`` and
-    ``fallback_rate`` are the prediction's constants (:mod:`sorl.experiments.budget`).
+    ``fallback_rate`` are the prediction's constants (:mod:`sorl.experiments.budget`);
+    ``rates_from``: results directories whose complete runs also inform the prediction.
     """
     manifest = prepare_results(results, grids, preset)
     for d in reuse:
@@ -473,7 +475,7 @@ def run_grids(
             out.skipped += 1
     t0 = time.perf_counter()
     view = _View(states, progress)
-    rates = bud.measure(results, fallback_rate)
+    rates = bud.measure(results, fallback_rate, rates_from)
 
     def predicted(s: RunState) -> float:
         # a run resumes from its checkpoint; without one (a new machine) it starts again
@@ -583,7 +585,7 @@ def run_grids(
                 view.log(f"done  {s.spec.run_id}: {sm['episodes']} episodes, "
                          f"{sm['stop_reason']}, {sm['wall_s']:.0f} s")
                 keep(s)
-                rates = bud.measure(results, fallback_rate)
+                rates = bud.measure(results, fallback_rate, rates_from)
             view.update()
     except KeyboardInterrupt:
         # The workers got the same SIGINT: each saves its checkpoint; wait for them.
