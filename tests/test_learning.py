@@ -1,9 +1,9 @@
 """Learning tests on InvertedPendulum-v5 (MuJoCo): each algorithm learns, on any machine.
 
 A case passes when at least K of the SEEDS reach a deterministic evaluation return of BAR (the
-pole up for 800 of 1000 steps, surviving the episode) within its step budget. The seeds train
-at once, one process each (``tests/seeds.py``), each stopping at its first passing evaluation;
-the case is decided as soon as the outcome is certain. Why k of n: on another CPU the same seed
+pole up for 800 of 1000 steps, surviving the episode) within its step budget. The seeds train in
+child processes, one per core (``tests/seeds.py``), each stopping at its first passing
+evaluation; the case is decided as soon as the outcome is certain. Why k of n: on another CPU the same seed
 follows another path (``docs/reproducibility.md``); a test that hinged on one seed failed on a
 machine it had not been tuned on.
 
