@@ -2,10 +2,10 @@
 
 A learning test claims "ALGO learns InvertedPendulum", not "seed 0 follows this path on this
 CPU": on another machine (other kernels, other rounding) one seed can take another path. So a
-case passes when at least ``k`` of ``n`` seeds reach the bar within the budget. Seeds run in
-child processes, as many at once as there are cores (at least 2); the next seed starts only
-while the case is undecided, and the decision is taken as soon as it is certain: the remaining
-runs are stopped once ``k`` have passed, or once too many have failed for ``k`` to be reachable.
+case passes when at least ``k`` of ``n`` seeds reach the bar within the budget. The seeds run
+concurrently (one process each) and the decision is taken as soon as it is certain: the
+remaining runs are stopped once ``k`` have passed, or once too many have failed for ``k`` to be
+reachable.
 
 ``python -m tests.seeds CASE SEED BUDGET RUN_DIR`` is the child: one run with early stop at the
 first passing evaluation.
@@ -61,18 +61,10 @@ def _child_env() -> dict[str, str]:
 def run_seeds(
     case: str, seeds: list[int], k: int, budget: int, root: Path, bar: float, timeout_s: float
 ) -> tuple[bool, list[SeedResult]]:
-    """Train ``case`` for the seeds (as many at once as there are cores) until the outcome is
-    certain; True when at least ``k`` reach ``bar``."""
+    """Train ``case`` for every seed at once; True when at least ``k`` reach ``bar``."""
     procs: dict[int, subprocess.Popen[bytes]] = {}
     logs = {}
-    waiting = list(seeds)
-    # as many seeds at once as there are cores (at least 2): a seed starts when a core frees and
-    # the case is still undecided, so a case that passes on its first two seeds costs two runs,
-    # each at a whole core's speed
-    slots = min(len(seeds), max(2, len(os.sched_getaffinity(0))))
-
-    def start() -> None:
-        s = waiting.pop(0)
+    for s in seeds:
         rd = root / f"{case}-s{s}"
         logs[s] = (root / f"{case}-s{s}.log").open("wb")
         procs[s] = subprocess.Popen(
@@ -80,14 +72,11 @@ def run_seeds(
             cwd=ROOT, stdout=logs[s], stderr=subprocess.STDOUT,
             env=_child_env(),
         )
-
     results: dict[int, SeedResult] = {}
     t0 = time.monotonic()
     try:
         while len(results) < len(seeds):
-            while waiting and sum(p.poll() is None for p in procs.values()) < slots:
-                start()
-            for s, p in list(procs.items()):
+            for s, p in procs.items():
                 if s in results or p.poll() is None:
                     continue
                 rd = root / f"{case}-s{s}"
@@ -112,8 +101,6 @@ def run_seeds(
                 step, best = _read(rd, bar)
                 results.setdefault(s, SeedResult(s, False, step, best, -1, stopped=True))
             logs[s].close()
-    for s in waiting:  # never started: the case was decided without them
-        results[s] = SeedResult(s, False, None, None, 0, stopped=True)
     ordered = [results[s] for s in seeds]
     return sum(r.passed for r in ordered) >= k, ordered
 

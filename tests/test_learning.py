@@ -1,11 +1,11 @@
 """Learning tests on InvertedPendulum-v5 (MuJoCo): each algorithm learns, on any machine.
 
 A case passes when at least K of the SEEDS reach a deterministic evaluation return of BAR (the
-pole up for 800 of 1000 steps, surviving the episode) within its step budget. The seeds train in
-child processes, one per core (``tests/seeds.py``), each stopping at its first passing
-evaluation; the case is decided as soon as the outcome is certain. Why k of n: on another CPU
-the same seed follows another path (``docs/reproducibility.md``); a test that hinged on one
-seed failed on a machine it had not been tuned on.
+pole up for 800 of 1000 steps, surviving the episode) within its step budget. The seeds train
+at once, one process each (``tests/seeds.py``), each stopping at its first passing evaluation;
+the case is decided as soon as the outcome is certain. Why k of n: on another CPU the same seed
+follows another path (``docs/reproducibility.md``); a test that hinged on one seed failed on a
+machine it had not been tuned on.
 
 Budgets were set from ``benchmarks/learning_margins.py`` under two numerics: the default, and
 ``taskset -c 0`` with ``XLA_FLAGS=--xla_cpu_multi_thread_eigen=false`` (standing in for another
