@@ -55,7 +55,7 @@ class Gaussian:
         pass
 
 
-class Lineage:
+class Lineage(Gaussian):
     """The exploration of the DDPG-Keras-Torcs code the paper's setting comes from.
 
     Not an Ornstein-Uhlenbeck process: each step it adds ``θ (μ − a) + σ N(0, 1)`` computed from
@@ -78,24 +78,11 @@ class Lineage:
         rng: np.random.Generator,
     ):
         half = (np.asarray(high, np.float64) - np.asarray(low, np.float64)) / 2.0
+        super().__init__(dim, np.broadcast_to(np.asarray(sigma, np.float64), (dim,)) / half, rng)
         self.theta = np.broadcast_to(np.asarray(theta, np.float64), (dim,)).copy()
         mu_env = np.broadcast_to(np.asarray(mu, np.float64), (dim,))
         self.mu = ((mu_env - np.asarray(low, np.float64)) / half - 1.0).astype(np.float32)
-        self.sigma = np.broadcast_to(np.asarray(sigma, np.float64), (dim,)) / half
-        self.rng = rng
-
-    def reset(self) -> None:
-        pass
 
     def pull(self, scale: float = 1.0) -> np.ndarray:
         """ε θ: the weight of the pull of the action towards μ."""
         return (scale * self.theta).astype(np.float32)
-
-    def sample(self, scale: float = 1.0) -> np.ndarray:
-        return (scale * self.sigma * self.rng.standard_normal(self.sigma.shape)).astype(np.float32)
-
-    def state_dict(self) -> dict[str, Any]:
-        return {}
-
-    def load_state_dict(self, d: dict[str, Any]) -> None:
-        pass

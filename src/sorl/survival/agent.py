@@ -156,7 +156,7 @@ class SurvivalAgent(Agent):
         """A gate with an empty memory (an evaluation's own)."""
         return Gate(self.cfg.survival, self.obs_dim, self.act_dim)
 
-    def _through_gate(self, packed: jax.Array, obs: np.ndarray, gate: Gate) -> tuple[
+    def _through_gate(self, packed: Any, obs: np.ndarray, gate: Gate) -> tuple[
         np.ndarray, np.ndarray, bool, float
     ]:
         """(executed, proposed, fired, d) from one packed device result; updates ``gate``."""
@@ -174,8 +174,9 @@ class SurvivalAgent(Agent):
             self.state.actor, self.dstate.params, obs, po, pa, noise, pull, rand_a, warm,
             self.key, self.dkey,
         )
-        self._raw = np.asarray(packed)[self.act_dim : 2 * self.act_dim]
-        executed, self._proposed, fired, d = self._through_gate(packed, obs, self.gate)
+        v = np.asarray(packed)  # the step's one device-to-host copy
+        self._raw = v[self.act_dim : 2 * self.act_dim]
+        executed, self._proposed, fired, d = self._through_gate(v, obs, self.gate)
         self._fired_now = fired
         self._ep_fired += fired
         if np.isfinite(d):
