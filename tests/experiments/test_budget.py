@@ -77,16 +77,18 @@ def test_prediction_uses_the_slowest_rate_and_longest_episodes(tmp_path: Path) -
 
 def test_rates_from_another_results_directory(tmp_path: Path) -> None:
     """--rates-from: a first piece, with no complete run of its own, predicts from another
-    grid's runs; its own runs count beside them once there are some."""
+    grid's runs; once it has runs of its own, they alone count."""
     own, other = tmp_path / "own", tmp_path / "other"
     (own / "runs").mkdir(parents=True)
     _summary(other / "runs" / "a", steps=45_000, wall=300.0, episodes=100)  # 150/s, 450/ep
     r = bud.measure(own, prior=(other,))
     assert (r.steps_per_s, r.steps_per_episode, r.runs) == (150.0, 450.0, 1)
-    _summary(own / "runs" / "b", steps=10_000, wall=100.0, episodes=10)  # 100/s, 1000/ep
+    _summary(own / "runs" / "b", steps=20_000, wall=100.0, episodes=100)  # 200/s, 200/ep
+    r = bud.measure(own, prior=(other,))  # the prior's slower 150/s and longer 450 no longer count
+    assert (r.steps_per_s, r.steps_per_episode, r.runs) == (200.0, 200.0, 1)
+    _summary(own / "runs" / "c", steps=10_000, wall=100.0, episodes=10)  # 100/s, 1000/ep
     r = bud.measure(own, prior=(other,))
     assert (r.steps_per_s, r.steps_per_episode, r.runs) == (100.0, 1000.0, 2)
-    assert bud.measure(own).runs == 1
 
 
 def test_deadline_is_not_part_of_the_run_id() -> None:

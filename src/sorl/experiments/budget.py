@@ -105,11 +105,20 @@ def measure(
     results: Path, fallback_rate: float = FALLBACK_STEPS_PER_S, prior: tuple[Path, ...] = ()
 ) -> Rates:
     """The slowest training rate and the longest mean episode of the complete runs (those with
-    ``summary.json``) under ``results/runs`` and under each ``prior`` results directory
-    (``--rates-from``: runs of another grid on the same env, for a first piece that has none)."""
+    ``summary.json``) under ``results/runs``; while there is none, of those under each ``prior``
+    results directory (``--rates-from``: runs of another grid on the same env). The grid's own
+    runs replace the prior ones: those may come from another machine or a machine shared with
+    other work (the fidelity grid's ran at 52-162 steps/s), and their slowest would hold every
+    later piece to it."""
+    own = measure_dirs((results,), fallback_rate)
+    return own if own.runs or not prior else measure_dirs(prior, fallback_rate)
+
+
+def measure_dirs(dirs: tuple[Path, ...], fallback_rate: float = FALLBACK_STEPS_PER_S) -> Rates:
+    """:func:`measure` over the complete runs of every results directory in ``dirs``."""
     rates: list[float] = []
     lengths: list[float] = []
-    summaries = [p for d in (results, *prior) for p in (d / "runs").glob("*/summary.json")]
+    summaries = [p for d in dirs for p in (d / "runs").glob("*/summary.json")]
     for p in summaries:
         try:
             s = json.loads(p.read_text())

@@ -65,9 +65,9 @@ def reproduce_main(argv: list[str]) -> int:
                       help="as --time-budget, up to TIME: HH:MM (local, today) or an ISO "
                            "datetime (2026-12-20T21:30)")
     p.add_argument("--rates-from", metavar="DIR", action="append", default=[],
-                   help="with --time-budget/--until: also predict from the complete runs of "
-                        "results directory DIR (another grid on the same env), for a first "
-                        "piece that has none of its own (repeatable)")
+                   help="with --time-budget/--until: while the grid has no complete run of its "
+                        "own, predict from those of results directory DIR (another grid on "
+                        "the same env) (repeatable)")
     ns = p.parse_args(argv)
     if ns.workers < 1:
         p.error("--workers must be >= 1")
