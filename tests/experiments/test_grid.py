@@ -9,6 +9,7 @@ import pytest
 
 from sorl.cli import main
 from sorl.experiments.grid import GridError, load_grid, load_grids
+from sorl.experiments.runner import prepare_results
 from tests.experiments.conftest import MINI
 
 
@@ -120,3 +121,8 @@ def test_results_dir_of_another_grid_or_preset_is_refused(
     (stranger / "notes.txt").write_text("mine")
     assert main(["reproduce", str(MINI), "--preset", "quick", "--results", str(stranger)]) == 2
     assert "not a sorl results directory" in capsys.readouterr().err
+    protocol = tmp_path / "protocol"  # a protocol committed before the first run is no stranger
+    protocol.mkdir()
+    (protocol / "PROTOCOL.md").write_text("# protocol")
+    m = prepare_results(protocol, [load_grid(str(MINI), "quick")], "quick")
+    assert set(m["grids"]) == {"mini"}

@@ -114,11 +114,14 @@ def prepare_results(results: Path, grids: list[Grid], preset: str) -> dict[str, 
     """Create or check ``results``'s manifest for these grids; refuses a foreign results dir.
 
     Raises :class:`ResultsError` (nothing written) when the directory holds another preset,
-    another grid, another definition of the same grid, or is a non-empty non-results dir.
+    another grid, another definition of the same grid, or is a non-empty non-results dir (one
+    that holds only Markdown files, such as a protocol committed before the first run, is not).
     """
     m = read_manifest(results)
     if m is None:
-        if results.exists() and any(results.iterdir()):
+        # Markdown files alone are a protocol written before the first run (PROTOCOL.md)
+        if results.exists() and any(not (p.is_file() and p.suffix == ".md")
+                                    for p in results.iterdir()):
             raise ResultsError(f"{results} is not empty and has no {MANIFEST}: not a sorl "
                                "results directory; choose a new or empty --results")
         m = {"version": MANIFEST_VERSION, "token": uuid.uuid4().hex, "preset": preset,
