@@ -253,7 +253,7 @@ def _evaluate(argv: list[str]) -> int:
 
 
 def _torcs(argv: list[str]) -> int:
-    from sorl.envs.torcs.commands import main as torcs_main
+    from sorl.torcs_cli import main as torcs_main
 
     return torcs_main(argv)
 

@@ -14,28 +14,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PIL import Image
+from test_torcs_real import torcs_pids
 
 from sorl.envs.torcs import render
-from sorl.envs.torcs.commands import main
+from sorl.torcs_cli import main
 
 REPO = Path(__file__).resolve().parents[2]
 
 
-def our_processes() -> set[tuple[int, str]]:
+def our_processes() -> set[int]:
     """Live (non-zombie) Xvfb/torcs-bin processes whose parent is this test process."""
-    out = set()
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            stat = (d / "stat").read_text()
-        except OSError:
-            continue
-        name = stat[stat.index("(") + 1 : stat.rindex(")")]
-        fields = stat[stat.rindex(")") + 2 :].split()
-        if name in ("Xvfb", "torcs-bin") and fields[0] != "Z" and int(fields[1]) == os.getpid():
-            out.add((int(d.name), name))
-    return out
+    return torcs_pids(names=("Xvfb", "torcs-bin"))
 
 
 @pytest.fixture(scope="module")

@@ -24,8 +24,11 @@ pytestmark = pytest.mark.torcs
 LAP = 2057.0  # g-track-1
 
 
-def torcs_pids(parents: set[int] | None = None) -> set[int]:
-    """Live (non-zombie) torcs-bin processes whose parent is in ``parents`` (default: us)."""
+def torcs_pids(
+    parents: set[int] | None = None, names: tuple[str, ...] = ("torcs-bin",)
+) -> set[int]:
+    """Live (non-zombie) processes named in ``names`` (default torcs-bin) whose parent is in
+    ``parents`` (default: us)."""
     parents = parents or {os.getpid()}
     out = set()
     for d in Path("/proc").iterdir():
@@ -37,7 +40,7 @@ def torcs_pids(parents: set[int] | None = None) -> set[int]:
             continue
         name = stat[stat.index("(") + 1 : stat.rindex(")")]
         fields = stat[stat.rindex(")") + 2 :].split()
-        if name == "torcs-bin" and fields[0] != "Z" and int(fields[1]) in parents:
+        if name in names and fields[0] != "Z" and int(fields[1]) in parents:
             out.add(int(d.name))
     return out
 

@@ -1,20 +1,17 @@
 """Find the TORCS install, write race files, and run ``torcs-bin`` processes that never leak.
 
-Every process is started in its own process group with a parent-death signal (``setpriv
---pdeathsig KILL``), registered for ``atexit`` and guarded by a ``weakref.finalize``, so it dies
+Every process is started through :mod:`sorl.envs.torcs.procs` (its own process group, a
+parent-death signal, killed at exit) and guarded by a ``weakref.finalize``, so it dies
 on :meth:`TorcsProcess.kill`, on garbage collection, at interpreter exit, on Ctrl-C, and when the
 Python process itself is killed.
 """
 
 from __future__ import annotations
 
-import atexit
-import contextlib
 import logging
 import os
 import random
 import shutil
-import signal
 import socket
 import subprocess
 import tempfile
@@ -24,20 +21,25 @@ from dataclasses import dataclass
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
+from sorl.envs.torcs import procs
 from sorl.envs.torcs.scr import DEFAULT_ANGLES, ScrClient, ScrTimeout
 from sorl.envs.torcs.tracks import TrackInfo, data_dir, resolve_track
 from sorl.errors import SimulatorError, SorlError
 
 __all__ = [
     "ROBOT",
+    "InstallPart",
     "TorcsInstall",
     "TorcsLaunchError",
     "TorcsLauncher",
     "TorcsNotInstalled",
     "TorcsProcess",
+    "copy_local",
     "find_install",
     "free_port",
     "live_processes",
+    "parts",
+    "problems",
     "race_xml",
     "torcs_home",
 ]
@@ -88,20 +90,50 @@ class TorcsInstall:
         return d if d.exists() else self.data
 
 
+@dataclass(frozen=True)
+class InstallPart:
+    """One part of an install, as :func:`problems` judges it."""
+
+    key: str  #: "torcs-bin", "data", "overlay" or "robot"
+    found: str  #: what it is and where ("torcs-bin in /usr/lib/x86_64-linux-gnu/torcs")
+    problem: str = ""  #: why it is not usable, a :func:`problems` line; "" when it is
+
+
+def _binary() -> tuple[Path, Path | None]:
+    """TORCS's library dir and the torcs-bin to run: the one in it, else the one on PATH."""
+    lib_dir = Path(os.environ.get("SORL_TORCS_LIBDIR", SYSTEM_LIB_DIR))
+    binary = lib_dir / "torcs-bin"
+    if binary.is_file():
+        return lib_dir, binary
+    on_path = shutil.which("torcs-bin")
+    return lib_dir, Path(on_path) if on_path else None
+
+
+def parts(home: Path | None = None) -> list[InstallPart]:
+    """Each part of an install and whether it is usable (``sorl torcs check`` prints them)."""
+    home = home or torcs_home()
+    lib_dir, binary = _binary()
+    data = data_dir()
+    out = [
+        InstallPart("torcs-bin", f"torcs-bin in {(binary or lib_dir / 'torcs-bin').parent}",
+             "" if binary else f"torcs-bin not found in {lib_dir} (apt-get install torcs)"),
+        InstallPart("data", f"TORCS data in {data}", "" if (data / "tracks").is_dir()
+             else f"TORCS data not found in {data} (apt-get install torcs-data)"),
+    ]  # fmt: skip
+    if not (home / "libs").is_dir() or not (home / "local").is_dir():
+        return [*out, InstallPart("overlay", f"overlay in {home}", f"overlay missing under {home}")]
+    robot = home / "libs" / "drivers" / ROBOT / f"{ROBOT}.so"
+    return [
+        *out,
+        InstallPart("overlay", f"overlay in {home}"),
+        InstallPart("robot", f"robot built: {robot}",
+             "" if robot.is_file() else f"robot not built: {robot}"),
+    ]  # fmt: skip
+
+
 def problems(home: Path | None = None) -> list[str]:
     """What is missing for a working install, as human lines (empty: all present)."""
-    home = home or torcs_home()
-    out = []
-    lib_dir = Path(os.environ.get("SORL_TORCS_LIBDIR", SYSTEM_LIB_DIR))
-    if not (lib_dir / "torcs-bin").is_file() and not shutil.which("torcs-bin"):
-        out.append(f"torcs-bin not found in {lib_dir} (apt-get install torcs)")
-    if not (data_dir() / "tracks").is_dir():
-        out.append(f"TORCS data not found in {data_dir()} (apt-get install torcs-data)")
-    if not (home / "libs").is_dir() or not (home / "local").is_dir():
-        out.append(f"overlay missing under {home}")
-    elif not (home / "libs" / "drivers" / ROBOT / f"{ROBOT}.so").is_file():
-        out.append(f"robot not built: {home / 'libs/drivers' / ROBOT / (ROBOT + '.so')}")
-    return out
+    return [p.problem for p in parts(home) if p.problem]
 
 
 def find_install(home: Path | None = None) -> TorcsInstall:
@@ -115,11 +147,23 @@ def find_install(home: Path | None = None) -> TorcsInstall:
     missing = problems(home)
     if missing:
         raise TorcsNotInstalled("TORCS is not ready: " + "; ".join(missing) + f"; {INSTALL_HINT}")
-    lib_dir = Path(os.environ.get("SORL_TORCS_LIBDIR", SYSTEM_LIB_DIR))
-    binary = lib_dir / "torcs-bin"
-    if not binary.is_file():
-        binary = Path(shutil.which("torcs-bin") or binary)
-    return TorcsInstall(binary, lib_dir, data_dir(), home, home / "libs", home / "local")
+    lib_dir, binary = _binary()
+    return TorcsInstall(
+        binary or lib_dir / "torcs-bin", lib_dir, data_dir(), home, home / "libs", home / "local"
+    )
+
+
+def copy_local(install: TorcsInstall, dest: Path) -> Path:
+    """A private copy of the overlay's ``local`` tree as ``dest/local``, with an empty
+    ``results``; returns it.
+
+    Small (config and the robot XML); with one each, parallel instances never write the same
+    results or config files.
+    """
+    local = dest / "local"
+    shutil.copytree(install.local, local, symlinks=True, ignore=shutil.ignore_patterns("results"))
+    (local / "results").mkdir(exist_ok=True)
+    return local
 
 
 # -- race file --------------------------------------------------------------------------------
@@ -131,11 +175,15 @@ def race_xml(
     damage: bool = False,
     module: str = ROBOT,
     idx: int = 0,
+    display_mode: str = "results only",
+    priority: int = 10,
 ) -> str:
-    """A one-driver race manager file for ``torcs-bin -r`` (results-only display).
+    """A one-driver race manager file: for ``torcs-bin -r`` (results-only display), or with
+    ``display_mode="normal"`` a race shown in a window.
 
     ``laps`` is large so that the race ends only when sorl ends it; ``fuel``/``damage`` False set
-    the consumption and damage factors to 0 (no empty tank, no damage limit).
+    the consumption and damage factors to 0 (no empty tank, no damage limit). ``priority``
+    orders the race among TORCS's race types in its menu (the lowest first).
     """
     q = quoteattr
     return f"""<?xml version="1.0" encoding="UTF-8"?>
@@ -144,7 +192,7 @@ def race_xml(
   <section name="Header">
     <attstr name="name" val="sorl"/>
     <attstr name="description" val="sorl lane keeping"/>
-    <attnum name="priority" val="10"/>
+    <attnum name="priority" val="{int(priority)}"/>
   </section>
   <section name="Tracks">
     <attnum name="maximum number" val="1"/>
@@ -164,7 +212,7 @@ def race_xml(
     <attstr name="type" val="race"/>
     <attstr name="starting order" val="drivers list"/>
     <attstr name="restart" val="no"/>
-    <attstr name="display mode" val="results only"/>
+    <attstr name="display mode" val={q(display_mode)}/>
     <attstr name="display results" val="no"/>
     <attnum name="fuel consumption factor" val="{1.0 if fuel else 0.0}"/>
     <attnum name="damage factor" val="{1.0 if damage else 0.0}"/>
@@ -238,54 +286,26 @@ def release_port(port: int) -> None:
 
 
 # -- processes --------------------------------------------------------------------------------
-_live: dict[int, subprocess.Popen[bytes]] = {}
-_live_lock = threading.Lock()
-
-
 def live_processes() -> list[int]:
-    """PIDs of torcs-bin processes started by this Python process and not yet reaped."""
-    with _live_lock:
-        return [pid for pid, p in _live.items() if p.poll() is None]
-
-
-def _kill(proc: subprocess.Popen[bytes]) -> None:
-    if proc.returncode is None:
-        # The whole group: torcs-bin forks nothing today, but a helper would die with it.
-        with contextlib.suppress(ProcessLookupError, PermissionError):
-            os.killpg(proc.pid, signal.SIGKILL)
-        with contextlib.suppress(ProcessLookupError):
-            proc.kill()
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:  # pragma: no cover - a zombie the kernel holds
-            log.error("torcs-bin pid %d did not die", proc.pid)
-    with _live_lock:
-        _live.pop(proc.pid, None)
-
-
-@atexit.register
-def _kill_all() -> None:
-    with _live_lock:
-        procs = list(_live.values())
-    for p in procs:
-        _kill(p)
-
-
-_SETPRIV = shutil.which("setpriv")
+    """PIDs of torcs-bin (and Xvfb) processes started by this Python process and still running."""
+    return procs.live_pids()
 
 
 class TorcsProcess:
-    """One running ``torcs-bin`` (one race)."""
+    """One running ``torcs-bin`` (one race): ``-r race_file``, or its menu mode when None.
+
+    ``extra_env`` is set on top of the robot's variables (a value of None unsets one).
+    """
 
     def __init__(
         self,
         install: TorcsInstall,
-        race_file: Path,
+        race_file: Path | None,
         local_dir: Path,
         port: int,
         reply_timeout_ms: int,
         log_path: Path,
-        extra_env: dict[str, str] | None = None,
+        extra_env: dict[str, str | None] | None = None,
     ) -> None:
         self.port = port
         self.log_path = log_path
@@ -294,32 +314,30 @@ class TorcsProcess:
             "-l", str(local_dir),
             "-L", str(install.libs),
             "-D", str(install.data_arg),
-            "-r", str(race_file),
         ]  # fmt: skip
-        if _SETPRIV:  # the kernel kills TORCS if this Python process dies, even by SIGKILL
-            cmd = [_SETPRIV, "--pdeathsig", "KILL", "--", *cmd]
+        if race_file is not None:
+            cmd += ["-r", str(race_file)]
         env = dict(os.environ)
         env["LD_LIBRARY_PATH"] = os.pathsep.join(
             p for p in (str(install.lib_dir / "lib"), env.get("LD_LIBRARY_PATH", "")) if p
         )
         env["SORL_BRIDGE_PORT"] = str(port)
         env["SORL_BRIDGE_TIMEOUT_MS"] = str(int(reply_timeout_ms))
-        env.update(extra_env or {})
+        for k, v in (extra_env or {}).items():
+            if v is None:
+                env.pop(k, None)
+            else:
+                env[k] = v
         self._log = open(log_path, "wb")  # noqa: SIM115 -- lives as long as the process
-        self.proc = subprocess.Popen(
+        self.proc = procs.spawn(
             cmd,
             cwd=install.data,  # TORCS finds cars and tracks relative to the cwd
             env=env,
-            stdin=subprocess.DEVNULL,
             stdout=self._log,
             stderr=subprocess.STDOUT,
-            process_group=0,  # Ctrl-C in a terminal reaches Python only; we kill TORCS
-            close_fds=True,
         )
         self.pid = self.proc.pid
-        with _live_lock:
-            _live[self.pid] = self.proc
-        self._finalizer = weakref.finalize(self, _kill, self.proc)
+        self._finalizer = weakref.finalize(self, procs.kill, self.proc)
 
     def alive(self) -> bool:
         """True while the process runs."""
@@ -385,14 +403,7 @@ class TorcsLauncher:
         self._finalizer = weakref.finalize(self, shutil.rmtree, self._tmp, True)
         self.race_file = self._tmp / "race.xml"
         self.race_file.write_text(race_xml(self.track, fuel=fuel, damage=damage))
-        self.local = self._tmp / "local"
-        # A private copy (small: config and the robot XML) so that parallel instances never
-        # write the same results or config files.
-        shutil.copytree(
-            self.install.local, self.local, symlinks=True,
-            ignore=shutil.ignore_patterns("results"),
-        )  # fmt: skip
-        (self.local / "results").mkdir(exist_ok=True)
+        self.local = copy_local(self.install, self._tmp)
         self.port = port if port is not None else free_port()
         self.process: TorcsProcess | None = None
 

@@ -15,24 +15,20 @@
    (Pillow's ``ImageGrab`` over XCB) every N steps.
 
 The race runs at TORCS's real-time pace (≈ 45 steps/s). Every process is started in its own
-process group under ``setpriv --pdeathsig KILL`` and killed on exit (also at interpreter exit).
+process group under ``setpriv --pdeathsig KILL`` (:mod:`sorl.envs.torcs.procs`, the launcher's
+process layer) and killed on exit (also at interpreter exit).
 """
 
 from __future__ import annotations
 
-import argparse
-import atexit
 import contextlib
 import glob
 import os
 import re
 import select
 import shutil
-import signal
 import subprocess
-import sys
 import tempfile
-import threading
 import time
 import weakref
 from pathlib import Path
@@ -40,17 +36,28 @@ from typing import Any
 
 import numpy as np
 
+from sorl.envs.torcs import procs
+from sorl.envs.torcs.launcher import (
+    TorcsProcess,
+    copy_local,
+    find_install,
+    free_port,
+    race_xml,
+    release_port,
+)  # fmt: skip
+
 __all__ = [
     "CAMERAS",
     "INSTALL_RENDER_HINT",
+    "RaceStartFailed",
     "RenderError",
     "WindowedTorcs",
     "XServer",
-    "drive_rendered",
     "live_pids",
     "parse_camera",
     "prepare_local",
     "render_problems",
+    "start_race",
 ]
 
 INSTALL_RENDER_HINT = "run scripts/install-render.sh (installs xvfb, xdotool, libgl1-mesa-dri)"
@@ -101,51 +108,9 @@ def render_problems() -> list[str]:
 
 
 # -- processes --------------------------------------------------------------------------------
-_SETPRIV = shutil.which("setpriv")
-_live: dict[int, subprocess.Popen[bytes]] = {}
-_live_lock = threading.Lock()
-
-
 def live_pids() -> list[int]:
-    """PIDs of Xvfb/torcs-bin processes started by this module and still running."""
-    with _live_lock:
-        return [pid for pid, p in _live.items() if p.poll() is None]
-
-
-def _spawn(cmd: list[str], **kw: Any) -> subprocess.Popen[bytes]:
-    """Start ``cmd`` in its own process group, killed by the kernel if we die."""
-    if _SETPRIV:
-        cmd = [_SETPRIV, "--pdeathsig", "KILL", "--", *cmd]
-    proc = subprocess.Popen(
-        cmd, stdin=subprocess.DEVNULL, process_group=0, close_fds=True, **kw
-    )  # fmt: skip
-    with _live_lock:
-        _live[proc.pid] = proc
-    return proc
-
-
-def _kill(proc: subprocess.Popen[bytes], grace: float = 0.0) -> None:
-    """Stop ``proc`` and its group (SIGTERM, then SIGKILL after ``grace`` s) and reap it."""
-    if proc.poll() is None:
-        sigs = ([signal.SIGTERM] if grace > 0 else []) + [signal.SIGKILL]
-        for sig in sigs:
-            with contextlib.suppress(ProcessLookupError, PermissionError):
-                os.killpg(proc.pid, sig)
-            try:
-                proc.wait(timeout=grace if sig == signal.SIGTERM else 5)
-                break
-            except subprocess.TimeoutExpired:
-                continue
-    with _live_lock:
-        _live.pop(proc.pid, None)
-
-
-@atexit.register
-def _kill_all() -> None:
-    with _live_lock:
-        procs = list(_live.values())
-    for p in procs:
-        _kill(p)
+    """PIDs of Xvfb/torcs-bin processes started by this Python process and still running."""
+    return procs.live_pids()
 
 
 # -- X server ---------------------------------------------------------------------------------
@@ -159,14 +124,14 @@ class XServer:
         rfd, wfd = os.pipe()
         self._log = tempfile.TemporaryFile()  # noqa: SIM115 -- lives as long as the server
         try:
-            self.proc = _spawn(
+            self.proc = procs.spawn(
                 ["Xvfb", "-displayfd", str(wfd), "-screen", "0", f"{width}x{height}x24",
                  "-nolisten", "tcp", "-noreset"],
                 pass_fds=(wfd,), stdout=self._log, stderr=subprocess.STDOUT,
             )  # fmt: skip
         finally:
             os.close(wfd)
-        self._finalizer = weakref.finalize(self, _kill, self.proc, 2.0)
+        self._finalizer = weakref.finalize(self, procs.kill, self.proc, 2.0)
         data = b""
         deadline = time.monotonic() + timeout
         try:
@@ -241,11 +206,7 @@ def prepare_local(
     damage: bool = False,
 ) -> Path:
     """Write the private ``-l`` directory of a windowed quick race on ``track``; returns it."""
-    from sorl.envs.torcs.launcher import race_xml
-
-    local = dest / "local"
-    shutil.copytree(install.local, local, symlinks=True, ignore=shutil.ignore_patterns("results"))
-    (local / "results").mkdir(exist_ok=True)
+    local = copy_local(install, dest)
     cfg, sys_cfg = local / "config", install.data / "config"
     (cfg / "raceman").mkdir(parents=True, exist_ok=True)
     screen = (sys_cfg / "screen.xml").read_text()
@@ -266,10 +227,7 @@ def prepare_local(
     # crashes the menu), so all are copied; ours replaces the quick race and sorts first.
     for f in (sys_cfg / "raceman").glob("*.xml"):
         shutil.copyfile(f, cfg / "raceman" / f.name)
-    race = race_xml(track, fuel=fuel, damage=damage)
-    race = race.replace('val="results only"', 'val="normal"').replace(
-        '<attnum name="priority" val="10"/>', '<attnum name="priority" val="1"/>'
-    )
+    race = race_xml(track, fuel=fuel, damage=damage, display_mode="normal", priority=1)
     (cfg / "raceman" / "quickrace.xml").write_text(race)
     return local
 
@@ -291,8 +249,6 @@ class WindowedTorcs:
         max_timeouts: int = 3,
         menu_timeout: float = 30.0,
     ) -> None:
-        from sorl.envs.torcs.launcher import find_install, free_port
-
         self.install = find_install()
         self.track = track
         self.size = size
@@ -304,7 +260,8 @@ class WindowedTorcs:
         self._rm = weakref.finalize(self, shutil.rmtree, self._tmp, True)
         self.port = free_port()
         self.x: XServer | None = None
-        self.proc: subprocess.Popen[bytes] | None = None
+        self.torcs: TorcsProcess | None = None
+        self.proc: subprocess.Popen[bytes] | None = None  #: ``torcs.proc``
         self.window: str | None = None
         self.menu_frames: list[Any] = []  #: a screenshot of each menu screen passed
 
@@ -325,45 +282,25 @@ class WindowedTorcs:
             except RenderError:
                 if attempt == 2:
                     raise
-        env = dict(os.environ)
-        env.update(
-            DISPLAY=self.x.display,
-            LIBGL_ALWAYS_SOFTWARE="1",
-            vblank_mode="0",
-            LD_LIBRARY_PATH=os.pathsep.join(
-                p for p in (str(self.install.lib_dir / "lib"), env.get("LD_LIBRARY_PATH", "")) if p
-            ),
-            SORL_BRIDGE_PORT=str(self.port),
-            SORL_BRIDGE_TIMEOUT_MS=str(int(self.reply_timeout_ms)),
-            SORL_BRIDGE_MAX_TIMEOUTS=str(int(self.max_timeouts)),
-        )
-        env.pop("XAUTHORITY", None)
-        self._log_path = self._tmp / "torcs.log"
-        with open(self._log_path, "wb") as log:
-            self.proc = _spawn(
-                [str(self.install.binary), "-l", str(local), "-L", str(self.install.libs),
-                 "-D", str(self.install.data_arg)],
-                cwd=self.install.data, env=env, stdout=log, stderr=subprocess.STDOUT,
-            )  # fmt: skip
-        self._kill_torcs = weakref.finalize(self, _kill, self.proc)
+        self.torcs = TorcsProcess(
+            self.install, None, local, self.port, self.reply_timeout_ms, self._tmp / "torcs.log",
+            {"SORL_BRIDGE_MAX_TIMEOUTS": str(int(self.max_timeouts)), "DISPLAY": self.x.display,
+             "LIBGL_ALWAYS_SOFTWARE": "1", "vblank_mode": "0", "XAUTHORITY": None},
+        )  # fmt: skip
+        self.proc = self.torcs.proc
         self._menus()
 
     def output(self, limit: int = 1500) -> str:
         """The tail of TORCS's stdout+stderr."""
-        try:
-            return self._log_path.read_bytes()[-limit:].decode("utf-8", "replace").strip()
-        except (OSError, AttributeError):
-            return ""
+        return "" if self.torcs is None else self.torcs.output(limit).strip()
 
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
 
     def close(self) -> None:
         """Kill TORCS and Xvfb, release the port, remove the temp dir (idempotent)."""
-        from sorl.envs.torcs.launcher import release_port
-
-        if self.proc is not None:
-            self._kill_torcs()
+        if self.torcs is not None:
+            self.torcs.kill()
         if self.x is not None:
             self.x.close()
         release_port(self.port)
@@ -426,17 +363,22 @@ class WindowedTorcs:
             self._xdotool("key", "--window", self.window, "Return")
 
 
-class _StartFailed(Exception):
-    pass
+class RaceStartFailed(RenderError):
+    """Every attempt of :func:`start_race` failed (the message has each attempt's reason)."""
 
 
-def _start_race(
-    track: Any, args: argparse.Namespace, size: tuple[int, int], camera: str, out: Path,
+def start_race(
+    track: Any,
+    out: Path,
+    *,
+    size: tuple[int, int] = (640, 480),
+    camera: str = "behind",
     attempts: int = 2,
+    **env_kwargs: Any,
 ) -> tuple[WindowedTorcs, Any, Any]:
-    """A windowed race with an identified env and its first observation; retried once (a menu
-    step can be missed on a very slow machine). On failure the menu screens seen are saved as
-    ``out/menu_*.png``."""
+    """A windowed race with an identified env (``TorcsLaneKeepingEnv(**env_kwargs)`` on it) and
+    its first observation; retried once (a menu step can be missed on a very slow machine). On
+    failure the menu screens seen are saved as ``out/menu_*.png``."""
     from sorl.envs.torcs.env import TorcsLaneKeepingEnv
 
     errors = []
@@ -446,10 +388,8 @@ def _start_race(
         try:
             session.start()
             env = TorcsLaneKeepingEnv(
-                track.id, reward=args.reward, action_mode=args.action_mode,
-                max_episode_steps=args.max_steps, server=f"127.0.0.1:{session.port}",
-                sim_timeout_s=10.0,
-            )  # fmt: skip
+                track.id, server=f"127.0.0.1:{session.port}", sim_timeout_s=10.0, **env_kwargs
+            )
             # sorlbridge shifts by itself ((autogear 1)), as in a plain `drive`; server= turns
             # that off because a foreign SCR server could not.
             env._robot_gear = True
@@ -465,66 +405,4 @@ def _start_race(
             if attempt == attempts - 1:
                 for i, img in enumerate(session.menu_frames):
                     img.save(out / f"menu_{i}.png")
-    raise _StartFailed("; ".join(errors) + f" (menu screens seen: {out}/menu_*.png)")
-
-
-# -- the command ------------------------------------------------------------------------------
-def drive_rendered(track: Any, policy: Any, args: argparse.Namespace) -> int:
-    """Drive one episode in a TORCS window under Xvfb, saving screenshots into ``args.render``."""
-    from sorl.envs.torcs.launcher import TorcsNotInstalled
-
-    if missing := render_problems():
-        print(f"sorl torcs: error: --render needs: {'; '.join(missing)}; {INSTALL_RENDER_HINT}",
-              file=sys.stderr)  # fmt: skip
-        return 1
-    every = int(getattr(args, "render_every", 50))
-    size = tuple(getattr(args, "render_size", (640, 480)))
-    camera = getattr(args, "camera", "behind")
-    out: Path = args.render
-    out.mkdir(parents=True, exist_ok=True)
-    for old in [*out.glob("step_*.png"), *out.glob("menu_*.png")]:  # a previous run's
-        old.unlink()
-    t_start = time.perf_counter()
-    try:
-        session, env, obs = _start_race(track, args, size, camera, out)  # type: ignore[arg-type]
-    except TorcsNotInstalled as exc:
-        print(f"sorl torcs: error: {exc}", file=sys.stderr)
-        return 1
-    except _StartFailed as exc:
-        print(f"sorl torcs: error: --render: {exc}", file=sys.stderr)
-        return 1
-    shots: list[Path] = []
-    try:
-        startup = time.perf_counter() - t_start
-        assert session.x is not None
-        grab = session.x.grab
-
-        def shot(step: int) -> None:
-            p = out / f"step_{step:05d}.png"
-            grab().save(p)
-            shots.append(p)
-
-        shot(0)
-        ret, speeds, steps = 0.0, [], 0
-        t0 = time.perf_counter()
-        while True:
-            obs, r, term, trunc, info = env.step(policy(obs))
-            steps += 1
-            ret += float(r)
-            speeds.append(info["sensors"]["speedX"])
-            if steps % every == 0 or term or trunc:
-                shot(steps)
-            if term or trunc:
-                break
-        wall = time.perf_counter() - t0
-    finally:
-        env.close()
-        session.close()
-    from sorl.envs.torcs.commands import print_drive_summary
-
-    print_drive_summary(track, args, steps, ret, info, speeds)
-    print(f"startup      {startup:.1f} s (Xvfb, TORCS menus, race loading, handshake)")
-    print(f"wall         {wall:.2f} s ({steps / wall:.0f} steps/s, TORCS's real-time pace)")
-    print(f"screenshots  {len(shots)} in {out} (every {every} steps, {size[0]}x{size[1]}, "
-          f"camera {camera})")  # fmt: skip
-    return 0
+    raise RaceStartFailed("; ".join(errors) + f" (menu screens seen: {out}/menu_*.png)")

@@ -1,4 +1,4 @@
-"""``sorl torcs ...``: check the installation, list tracks, drive an episode."""
+"""``sorl torcs ...``: check the installation, list tracks, drive an episode (also rendered)."""
 
 from __future__ import annotations
 
@@ -6,6 +6,8 @@ import argparse
 import math
 import sys
 import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -95,7 +97,7 @@ def main(argv: list[str]) -> int:
 # -- check ------------------------------------------------------------------------------------
 def _check(seconds: float) -> int:
     from sorl.envs.torcs import launcher
-    from sorl.envs.torcs.tracks import data_dir, list_tracks
+    from sorl.envs.torcs.tracks import list_tracks
 
     ok = True
 
@@ -104,16 +106,13 @@ def _check(seconds: float) -> int:
         ok &= good
         print(f"{'OK  ' if good else 'FAIL'} {what}" + ("" if good or not fix else f"  -> {fix}"))
 
-    home = launcher.torcs_home()
-    lib_dir = launcher.SYSTEM_LIB_DIR
-    line((lib_dir / "torcs-bin").is_file(), f"torcs-bin in {lib_dir}", "apt-get install torcs")
-    tracks = list_tracks()
-    line(bool(tracks), f"TORCS data in {data_dir()} ({len(tracks)} tracks)",
-         "apt-get install torcs-data")  # fmt: skip
-    line((home / "libs").is_dir() and (home / "local").is_dir(), f"overlay in {home}",
-         launcher.INSTALL_HINT)  # fmt: skip
-    robot = home / "libs" / "drivers" / launcher.ROBOT / f"{launcher.ROBOT}.so"
-    line(robot.is_file(), f"robot built: {robot}", launcher.INSTALL_HINT)
+    # What the launcher itself checks, so that check fails exactly where a launch would.
+    for part in launcher.parts():
+        if part.problem:
+            line(False, part.problem, launcher.INSTALL_HINT)
+        else:
+            tracks = f" ({len(list_tracks())} tracks)" if part.key == "data" else ""
+            line(True, part.found + tracks)
     if not ok:
         return 1
     from sorl.envs.torcs.controllers import pcontroller
@@ -179,17 +178,51 @@ def _policy(spec: str, target_kmh: float, action_mode: str) -> Any:
     return lambda obs: agent.act(obs, deterministic=True)
 
 
-def print_drive_summary(track: Any, args: argparse.Namespace, steps: int, ret: float,
-                        info: dict[str, Any], speeds: list[float]) -> str:
-    """Print the common lines of a drive's summary; returns the termination reason."""
-    reason = info.get("termination") or info.get("sim_failure") or "time_limit"
+@dataclass
+class _Episode:
+    """What a drive records: the return, and per step the speed and the car's position."""
+
+    steps: int = 0
+    ret: float = 0.0
+    speeds: list[float] = field(default_factory=list)
+    xs: list[float] = field(default_factory=list)
+    ys: list[float] = field(default_factory=list)
+    info: dict[str, Any] = field(default_factory=dict)
+    wall: float = 0.0
+
+
+def _episode(
+    env: Any, obs: Any, policy: Any, after_step: Callable[[int, bool], None] | None = None
+) -> _Episode:
+    """Drive ``env`` from ``obs`` until the episode ends; ``after_step(steps, done)`` each step."""
+    ep = _Episode()
+    t0 = time.perf_counter()
+    while True:
+        obs, r, term, trunc, ep.info = env.step(policy(obs))
+        ep.steps += 1
+        ep.ret += float(r)
+        s = ep.info["sensors"]
+        ep.speeds.append(s["speedX"])
+        ep.xs.append(s.get("x", math.nan))
+        ep.ys.append(s.get("y", math.nan))
+        if after_step is not None:
+            after_step(ep.steps, term or trunc)
+        if term or trunc:
+            break
+    ep.wall = time.perf_counter() - t0
+    return ep
+
+
+def _summary(track: Any, args: argparse.Namespace, ep: _Episode) -> str:
+    """Print the lines every drive's summary starts with; returns the termination reason."""
+    reason = ep.info.get("termination") or ep.info.get("sim_failure") or "time_limit"
     print(f"track        {track.id} ({track.title}, {track.length:.0f} m)")
     print(f"policy       {args.policy}" + (f" @ {args.target_kmh:g} km/h"
                                           if args.policy == "pcontroller" else ""))  # fmt: skip
-    print(f"steps        {steps} / {args.max_steps}")
-    print(f"return       {ret:.1f} ({args.reward})")
-    print(f"distance     {info['distance']:.1f} m")
-    print(f"mean speed   {sum(speeds) / len(speeds):.1f} km/h")
+    print(f"steps        {ep.steps} / {args.max_steps}")
+    print(f"return       {ep.ret:.1f} ({args.reward})")
+    print(f"distance     {ep.info['distance']:.1f} m")
+    print(f"mean speed   {sum(ep.speeds) / len(ep.speeds):.1f} km/h")
     print(f"termination  {reason}")
     return reason
 
@@ -207,9 +240,7 @@ def _drive(args: argparse.Namespace) -> int:
     if args.render is not None:
         if args.render_every < 1:
             raise _UsageError("--render-every must be positive")
-        from sorl.envs.torcs.render import drive_rendered
-
-        return drive_rendered(track, policy, args)
+        return _drive_rendered(track, policy, args)
 
     from sorl.envs.torcs.env import TorcsLaneKeepingEnv
     from sorl.envs.torcs.launcher import TorcsLaunchError, TorcsNotInstalled
@@ -222,29 +253,71 @@ def _drive(args: argparse.Namespace) -> int:
     except (TorcsNotInstalled, TorcsLaunchError) as exc:
         print(f"sorl torcs: error: {exc}", file=sys.stderr)
         return 1
-    xs, ys = [], []
     try:
-        obs, info = env.reset()
-        ret, speeds, steps = 0.0, [], 0
-        t0 = time.perf_counter()
-        while True:
-            obs, r, term, trunc, info = env.step(policy(obs))
-            steps += 1
-            ret += float(r)
-            s = info["sensors"]
-            speeds.append(s["speedX"])
-            xs.append(s.get("x", math.nan))
-            ys.append(s.get("y", math.nan))
-            if term or trunc:
-                break
-        wall = time.perf_counter() - t0
+        obs, _ = env.reset()
+        ep = _episode(env, obs, policy)
     finally:
         env.close()
-    reason = print_drive_summary(track, args, steps, ret, info, speeds)
-    print(f"wall         {wall:.2f} s ({steps / wall:.0f} steps/s)")
+    reason = _summary(track, args, ep)
+    print(f"wall         {ep.wall:.2f} s ({ep.steps / ep.wall:.0f} steps/s)")
     if args.plot is not None:
-        _plot(track, xs, ys, args.plot, f"{args.policy}: {reason} after {steps} steps")
+        _plot(track, ep.xs, ep.ys, args.plot, f"{args.policy}: {reason} after {ep.steps} steps")
         print(f"map          {args.plot}")
+    return 0
+
+
+def _drive_rendered(track: Any, policy: Any, args: argparse.Namespace) -> int:
+    """Drive one episode in a TORCS window under Xvfb, saving screenshots into ``args.render``."""
+    from sorl.envs.torcs import render
+    from sorl.envs.torcs.launcher import TorcsNotInstalled
+
+    if missing := render.render_problems():
+        print(f"sorl torcs: error: --render needs: {'; '.join(missing)}; "
+              f"{render.INSTALL_RENDER_HINT}", file=sys.stderr)  # fmt: skip
+        return 1
+    every, size, camera = args.render_every, tuple(args.render_size), args.camera
+    out: Path = args.render
+    out.mkdir(parents=True, exist_ok=True)
+    for old in [*out.glob("step_*.png"), *out.glob("menu_*.png")]:  # a previous run's
+        old.unlink()
+    t_start = time.perf_counter()
+    try:
+        session, env, obs = render.start_race(
+            track, out, size=size, camera=camera, reward=args.reward,
+            action_mode=args.action_mode, max_episode_steps=args.max_steps,
+        )  # fmt: skip
+    except TorcsNotInstalled as exc:
+        print(f"sorl torcs: error: {exc}", file=sys.stderr)
+        return 1
+    except render.RaceStartFailed as exc:
+        print(f"sorl torcs: error: --render: {exc}", file=sys.stderr)
+        return 1
+    shots: list[Path] = []
+    try:
+        startup = time.perf_counter() - t_start
+        assert session.x is not None
+        grab = session.x.grab
+
+        def shot(step: int) -> None:
+            p = out / f"step_{step:05d}.png"
+            grab().save(p)
+            shots.append(p)
+
+        def after_step(steps: int, done: bool) -> None:
+            if steps % every == 0 or done:
+                shot(steps)
+
+        shot(0)
+        ep = _episode(env, obs, policy, after_step)
+    finally:
+        env.close()
+        session.close()
+    _summary(track, args, ep)
+    print(f"startup      {startup:.1f} s (Xvfb, TORCS menus, race loading, handshake)")
+    print(f"wall         {ep.wall:.2f} s ({ep.steps / ep.wall:.0f} steps/s, "
+          "TORCS's real-time pace)")  # fmt: skip
+    print(f"screenshots  {len(shots)} in {out} (every {every} steps, {size[0]}x{size[1]}, "
+          f"camera {camera})")  # fmt: skip
     return 0
 
 
