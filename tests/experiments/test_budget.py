@@ -44,8 +44,11 @@ def test_parse_until() -> None:
                                                                    tzinfo=tz).timestamp()
     assert bud.parse_until("2026-12-21T07:00+00:00", now) == dt.datetime(
         2026, 12, 21, 7, tzinfo=dt.UTC).timestamp()
+    # a clock time already past today is tomorrow's (a session that runs past midnight)
+    assert bud.parse_until("17:00", now) == dt.datetime(2026, 12, 21, 17, 0,
+                                                        tzinfo=tz).timestamp()
     with pytest.raises(bud.BudgetError, match="already past"):
-        bud.parse_until("17:00", now)
+        bud.parse_until("2026-12-20T17:00", now)
     with pytest.raises(bud.BudgetError, match="HH:MM"):
         bud.parse_until("tonight", now)
 

@@ -62,8 +62,8 @@ def parse_duration(text: str) -> float:
 
 
 def parse_until(text: str, now: dt.datetime | None = None) -> float:
-    """``21:30`` (local time today) or an ISO datetime (local unless it names a zone) → Unix
-    time; refuses a time already past."""
+    """``21:30`` (local time: its next occurrence, today or tomorrow, as ``at`` reads it) or an
+    ISO datetime (local unless it names a zone) → Unix time; refuses a datetime already past."""
     now = now or dt.datetime.now().astimezone()
     t = text.strip()
     m = re.fullmatch(r"(\d{1,2}):(\d{2})(?::(\d{2}))?", t)
@@ -71,13 +71,15 @@ def parse_until(text: str, now: dt.datetime | None = None) -> float:
         if m:
             when = now.replace(hour=int(m[1]), minute=int(m[2]), second=int(m[3] or 0),
                                microsecond=0)
+            if when <= now:  # a session that runs past midnight: 00:25 is tonight's
+                when += dt.timedelta(days=1)
         else:
             when = dt.datetime.fromisoformat(t)
             if when.tzinfo is None:
                 when = when.replace(tzinfo=now.tzinfo)
     except ValueError:
-        raise BudgetError(f"--until {text!r}: expected HH:MM (local time today) or an ISO "
-                          "datetime such as 2026-12-20T21:30") from None
+        raise BudgetError(f"--until {text!r}: expected HH:MM (local time, its next "
+                          "occurrence) or an ISO datetime such as 2026-12-20T21:30") from None
     if when <= now:
         raise BudgetError(f"--until {text!r}: {when.isoformat(timespec='seconds')} is already "
                           "past; give a later time (a date for tomorrow: 2026-12-21T08:00)")

@@ -62,8 +62,8 @@ def reproduce_main(argv: list[str]) -> int:
                            "runs in flight with a checkpoint before the end, exit 3 when runs "
                            "are left (run the same command again to go on)")
     when.add_argument("--until", metavar="TIME", default=None,
-                      help="as --time-budget, up to TIME: HH:MM (local, today) or an ISO "
-                           "datetime (2026-12-20T21:30)")
+                      help="as --time-budget, up to TIME: HH:MM (local, its next occurrence) "
+                           "or an ISO datetime (2026-12-20T21:30)")
     p.add_argument("--rates-from", metavar="DIR", action="append", default=[],
                    help="with --time-budget/--until: while the grid has no complete run of its "
                         "own, predict from those of results directory DIR (another grid on "
