@@ -14,7 +14,8 @@ CPPFLAGS += -I$(TORCS_SRC)/src/interfaces -I$(TORCS_SRC)/src/libs/tgf \
 LDFLAGS += -shared -L$(TORCS_LIB) -Wl,-rpath,$(TORCS_LIB) -Wl,--no-undefined
 LDLIBS += -lrobottools -ltgf -lm
 
-SRCS := src/bridge.cpp src/scr.cpp src/sensors.cpp src/net.cpp src/gearbox.cpp
+SRCS := src/bridge.cpp src/protocol.cpp src/observation.cpp src/scr.cpp src/sensors.cpp \
+        src/net.cpp src/gearbox.cpp
 OBJS := $(SRCS:src/%.cpp=$(BUILD)/obj/%.o)
 
 all: $(BUILD)/sorlbridge.so

@@ -1,5 +1,6 @@
 // sorlbridge: TORCS robot module entry and callbacks. One driver (index 0) whose controls come
-// from an SCR client over UDP; see docs/torcs-protocol.md for the contract.
+// from an SCR client over UDP; see docs/torcs-protocol.md for the contract. The protocol is
+// protocol.cpp, the observation observation.cpp; this file only answers TORCS's calls.
 //
 // How a race ends: the robot sets RM_CAR_STATE_FINISH on its car. The race engine's ReSortCars()
 // turns "every car finished" into RM_RACE_ENDED at the end of the same simulation step, and the
@@ -8,7 +9,6 @@
 // answering, and for a missing handshake; TORCS ends the race itself on laps done, damage, or the
 // lap time limit.
 #include <cerrno>
-#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
@@ -16,20 +16,18 @@
 #include <car.h>
 #include <raceman.h>
 #include <robot.h>
-#include <robottools.h>
 #include <tgf.h>
 #include <track.h>
 
 #include "gearbox.h"
-#include "net.h"
+#include "observation.h"
+#include "protocol.h"
 #include "scr.h"
-#include "sensors.h"
 
 namespace {
 
 using sorl::Action;
 using sorl::Observation;
-using sorl::UdpServer;
 
 long env_long(const char* name, long def, long lo, long hi) {
     const char* s = std::getenv(name);
@@ -44,196 +42,47 @@ long env_long(const char* name, long def, long lo, long hi) {
     return v;
 }
 
+// Everything that belongs to one race; cb_new_race starts each race with a fresh one.
+struct Race {
+    sorl::Client client;
+    bool ended = false;          // race end requested by the robot (meta, timeouts, no client)
+    bool restart_sent = false;   // ***restart*** already sent (meta 1)
+    long step = 0;               // number of observations sent
+    Action act;                  // the action in force
+    sorl::AutoGear autogear;
+    sorl::Odometer odometer;
+};
+
 struct Bridge {
     // configuration (environment, read at each new track)
     int port = 3001;
     int timeout_ms = 10000;
     int max_timeouts = 3;
     // state
-    UdpServer net;
+    sorl::Link link;
     tTrack* track = nullptr;
-    double angles[sorl::kNumRanges];
-    bool identified = false;
-    long peer_heard_ms = 0;      // when the identified client last sent anything
-    bool ended = false;          // race end requested by the robot (meta, timeouts, no client)
-    bool restart_sent = false;   // ***restart*** already sent (meta 1)
-    long step = 0;               // number of observations sent
-    Action act;                  // the action in force
-    sorl::AutoGear autogear;
-    double prev_dfs = -1;        // distFromStart at the previous observation
-    double dist_raced = 0;
-    // counters
-    long garbled = 0, late = 0, timeouts = 0, consecutive_timeouts = 0, foreign = 0;
-    char rx[sorl::kMaxDatagram + 2];
+    Race race;
+    // counters (the protocol's own are in link.counters())
+    long timeouts = 0, consecutive_timeouts = 0;
     char tx[sorl::kMaxDatagram];
 };
 
 Bridge* g = nullptr;
 
-void note_garbled(const char* what, long n) {
-    if (g->garbled++ == 0)
-        std::fprintf(stderr, "sorlbridge: ignoring %s datagram of %ld bytes (reported once)\n",
-                     what, n);
-}
-
-void send_text(const char* s, const sockaddr_in* to = nullptr) {
-    g->net.send(s, std::strlen(s), to);
-}
-
 void end_race(tCarElt* car, const char* why) {
-    if (!g->ended && why) std::fprintf(stderr, "sorlbridge: ending the race: %s\n", why);
-    g->ended = true;
+    if (!g->race.ended && why) std::fprintf(stderr, "sorlbridge: ending the race: %s\n", why);
+    g->race.ended = true;
     car->_state |= RM_CAR_STATE_FINISH;
 }
 
-bool same_addr(const sockaddr_in& a, const sockaddr_in& b) {
-    return a.sin_addr.s_addr == b.sin_addr.s_addr && a.sin_port == b.sin_port;
-}
-
-// Handles a datagram that is not an answer to the current step. Returns true if it was an init.
-bool handle_init(const char* buf, long n, const sockaddr_in& from) {
-    if (!sorl::looks_like_init(buf, static_cast<size_t>(n))) return false;
-    double angles[sorl::kNumRanges];
-    if (!sorl::parse_init(buf, static_cast<size_t>(n), angles)) {
-        note_garbled("malformed init", n);
-        return true;
-    }
-    if (g->identified && !same_addr(from, g->net.peer()) &&
-        sorl::monotonic_ms() - g->peer_heard_ms <= g->timeout_ms) {
-        // Any local socket could otherwise take the race from a client that is still talking
-        // (it would stop getting observations). A client that went silent past the timeout
-        // may be replaced: that is a client restarted on a new socket.
-        ++g->foreign;
-        return true;
-    }
-    if (!g->identified) {
-        std::memcpy(g->angles, angles, sizeof angles);
-        g->identified = true;
-    }
-    // A repeated init (the client's retry, or a silent client restarted on a new socket) is
-    // answered again and makes its sender the peer, but resets nothing.
-    g->net.set_peer(from);
-    g->peer_heard_ms = sorl::monotonic_ms();
-    send_text("***identified***");
-    return true;
-}
-
-// Waits for the handshake (at most timeout_ms).
-void wait_for_client() {
-    const long deadline = sorl::monotonic_ms() + g->timeout_ms;
-    while (!g->identified) {
-        long left = deadline - sorl::monotonic_ms();
-        if (left <= 0) return;
-        sockaddr_in from{};
-        long n = g->net.recv(g->rx, sizeof g->rx, static_cast<int>(left), &from);
-        if (n == UdpServer::kTimeout) return;
-        if (n == UdpServer::kError) {
-            std::fprintf(stderr, "sorlbridge: socket error while waiting for the client: %s\n",
-                         std::strerror(errno));
-            return;
-        }
-        if (n > static_cast<long>(sorl::kMaxDatagram)) {
-            note_garbled("oversized", n);
-            continue;
-        }
-        if (!handle_init(g->rx, n, from)) note_garbled("pre-handshake", n);
-    }
-}
-
-// Sends the observation and waits for the answer to this step. Returns true if an action arrived.
-bool exchange(size_t len, Action* got) {
-    g->net.send(g->tx, len);
-    const long deadline = sorl::monotonic_ms() + g->timeout_ms;
-    for (;;) {
-        long left = deadline - sorl::monotonic_ms();
-        if (left <= 0) return false;
-        sockaddr_in from{};
-        long n = g->net.recv(g->rx, sizeof g->rx, static_cast<int>(left), &from);
-        if (n == UdpServer::kTimeout) return false;
-        if (n == UdpServer::kError) {
-            std::fprintf(stderr, "sorlbridge: socket error: %s\n", std::strerror(errno));
-            return false;
-        }
-        if (n > static_cast<long>(sorl::kMaxDatagram)) {
-            note_garbled("oversized", n);
-            continue;
-        }
-        if (handle_init(g->rx, n, from)) continue;
-        if (!same_addr(from, g->net.peer())) {
-            ++g->foreign;  // not from the identified client: ignored
-            continue;
-        }
-        g->peer_heard_ms = sorl::monotonic_ms();
-        Action a;
-        if (!sorl::parse_action(g->rx, static_cast<size_t>(n), &a)) {
-            note_garbled("malformed", n);
-            continue;
-        }
-        if (a.has_step && a.step != g->step) {
-            ++g->late;  // the answer to an earlier observation: discard, keep waiting
-            if (a.has_meta && a.meta == 1) {
-                // ...except a request to end the race, which holds whatever step it names
-                // (a client may send it before reading the observation already queued).
-                Action end;
-                end.has_meta = true;
-                end.meta = 1;
-                *got = end;
-                return true;
-            }
-            continue;
-        }
-        *got = a;
-        return true;
-    }
-}
-
-void fill_observation(tCarElt* car, tSituation* s, Observation* o) {
-    o->angle = sorl::track_angle(car);
-    o->curLapTime = car->_curLapTime;
-    o->lastLapTime = car->_lastLapTime;
-    o->damage = car->_dammage;
-    o->distFromStart = car->_distFromStartLine;
-    // distRaced as SCR defines it: distance covered along the track since the first step.
-    double dfs = car->_distFromStartLine;
-    if (g->prev_dfs >= 0 && g->track) {
-        double d = dfs - g->prev_dfs;
-        const double L = g->track->length;
-        if (d > L / 2) d -= L;
-        if (d < -L / 2) d += L;
-        g->dist_raced += d;
-    }
-    g->prev_dfs = dfs;
-    o->distRaced = g->dist_raced;
-    o->fuel = car->_fuel;
-    o->gear = car->_gear;
-    o->racePos = car->_pos;
-    o->rpm = car->_enginerpm * 10.0;  // SCR's scale (rad/s x 10), which SCR clients expect
-    o->speedX = car->_speed_x * 3.6;
-    o->speedY = car->_speed_y * 3.6;
-    o->speedZ = car->_speed_z * 3.6;
-    o->trackPos = sorl::track_pos(car);
-    sorl::range_finders(car, g->angles, o->track);
-    for (int i = 0; i < 4; ++i) o->wheelSpinVel[i] = car->_wheelSpinVel(i);
-    tTrkLocPos p = car->_trkPos;
-    o->z = car->_pos_Z - RtTrackHeightL(&p);
-    o->step = g->step;
-    o->time = s->currentTime;
-    o->collision = car->priv.collision;
-    car->priv.collision = 0;  // we are its only consumer in console mode: flags per step
-    o->state = car->_state;
-    o->x = car->_pos_X;
-    o->y = car->_pos_Y;
-    o->yaw = car->_yaw;
-}
-
 void apply(tCarElt* car, tSituation* s) {
-    const Action& a = g->act;
+    const Action& a = g->race.act;
     car->_steerCmd = static_cast<tdble>(a.steer);
     car->_accelCmd = static_cast<tdble>(a.accel);
     car->_brakeCmd = static_cast<tdble>(a.brake);
     car->_clutchCmd = static_cast<tdble>(a.clutch);
     if (a.autogear && a.gear == 0)
-        car->_gearCmd = g->autogear.next(car, s->deltaTime > 0 ? s->deltaTime : 0.02);
+        car->_gearCmd = g->race.autogear.next(car, s->deltaTime > 0 ? s->deltaTime : 0.02);
     else
         car->_gearCmd = a.gear;
 }
@@ -255,7 +104,7 @@ void cb_new_track(int /*index*/, tTrack* track, void* /*carHandle*/, void** carP
     g->port = static_cast<int>(env_long("SORL_BRIDGE_PORT", 3001, 1, 65535));
     g->timeout_ms = static_cast<int>(env_long("SORL_BRIDGE_TIMEOUT_MS", 10000, 1, 86400000));
     g->max_timeouts = static_cast<int>(env_long("SORL_BRIDGE_MAX_TIMEOUTS", 3, 0, 1000000000));
-    int err = g->net.open(g->port);
+    int err = g->link.open(g->port, g->timeout_ms);
     if (err == EADDRINUSE) {
         std::fprintf(stderr, "sorlbridge: port %d in use\n", g->port);
         std::fflush(stderr);
@@ -270,25 +119,17 @@ void cb_new_track(int /*index*/, tTrack* track, void* /*carHandle*/, void** carP
 }
 
 void cb_new_race(int /*index*/, tCarElt* /*car*/, tSituation* /*s*/) {
-    g->identified = false;
-    g->ended = false;
-    g->restart_sent = false;
-    g->step = 0;
-    g->act = Action();
-    g->autogear.reset();
-    g->prev_dfs = -1;
-    g->dist_raced = 0;
-    for (int i = 0; i < sorl::kNumRanges; ++i) g->angles[i] = sorl::kDefaultAngles[i];
-    wait_for_client();
-    if (!g->identified)
+    g->race = Race{};
+    if (!g->link.wait_for_client(&g->race.client))
         std::fprintf(stderr, "sorlbridge: no client identified on port %d within %d ms\n",
                      g->port, g->timeout_ms);
 }
 
 void cb_drive(int /*index*/, tCarElt* car, tSituation* s) {
-    if (g->ended || !g->identified) {
+    Race& r = g->race;
+    if (r.ended || !r.client.identified) {
         hold_still(car);
-        if (!g->ended) end_race(car, nullptr);
+        if (!r.ended) end_race(car, nullptr);
         car->_state |= RM_CAR_STATE_FINISH;
         return;
     }
@@ -297,22 +138,22 @@ void cb_drive(int /*index*/, tCarElt* car, tSituation* s) {
         return;
     }
     Observation o;
-    fill_observation(car, s, &o);
+    sorl::fill_observation(car, s, g->track, r.client.angles, r.step, &r.odometer, &o);
     size_t len = sorl::format_observation(o, g->tx, sizeof g->tx);
     Action a;
-    if (len > 0 && exchange(len, &a)) {
+    if (len > 0 && g->link.exchange(&r.client, g->tx, len, r.step, &a)) {
         g->consecutive_timeouts = 0;
-        sorl::merge(&g->act, a);
+        sorl::merge(&r.act, a);
     } else {
         ++g->timeouts;
         ++g->consecutive_timeouts;
-        g->act.meta = 0;
+        r.act.meta = 0;
     }
-    ++g->step;
+    ++r.step;
     apply(car, s);
-    if (g->act.meta == 1) {
-        send_text("***restart***");
-        g->restart_sent = true;
+    if (r.act.meta == 1) {
+        g->link.send_text("***restart***");
+        r.restart_sent = true;
         end_race(car, nullptr);
         return;
     }
@@ -330,14 +171,15 @@ int cb_pit_cmd(int /*index*/, tCarElt* /*car*/, tSituation* /*s*/) { return ROB_
 
 void cb_shutdown(int /*index*/) {
     if (!g) return;
-    if (g->identified && !g->restart_sent) send_text("***shutdown***");
-    if (g->net.is_open())
+    if (g->race.client.identified && !g->race.restart_sent) g->link.send_text("***shutdown***");
+    const sorl::Counters& c = g->link.counters();
+    if (g->link.is_open())
         std::fprintf(stderr,
                      "sorlbridge: port %d: %ld steps, %ld timeouts, %ld garbled, %ld late, "
                      "%ld foreign\n",
-                     g->port, g->step, g->timeouts, g->garbled, g->late, g->foreign);
-    g->net.close();
-    g->identified = false;
+                     g->port, g->race.step, g->timeouts, c.garbled, c.late, c.foreign);
+    g->link.close();
+    g->race.client.identified = false;
 }
 
 int init_funcs(int index, void* pt) {
@@ -370,7 +212,7 @@ SORL_EXPORT int sorlbridge(tModInfo* modInfo) {
 
 SORL_EXPORT int sorlbridgeShut() {
     if (g) {
-        g->net.close();
+        g->link.close();
         delete g;
         g = nullptr;
     }

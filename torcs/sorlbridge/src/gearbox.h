@@ -10,7 +10,6 @@ public:
     // Chooses the gear for this step from the engine speed the current and neighbouring gears
     // would give at the car's speed; hysteresis plus a short hold after each shift avoid hunting.
     int next(const tCarElt* car, double dt);
-    void reset() { hold_ = 0.0; }
 
 private:
     double hold_ = 0.0;  // s left before another shift is allowed
