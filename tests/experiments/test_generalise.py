@@ -1,0 +1,61 @@
+"""Generalisation on the real TORCS: a trained SO-DDPG run evaluated on tracks it never saw,
+gate-free and gated, beside the reference controller on each."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+import sorl
+from sorl.experiments import generalise as gen
+
+
+def _short_run(run_dir: Path) -> None:
+    # as a grid run: the env's settings in the config, which the evaluation reuses
+    cfg = sorl.make_config("so-ddpg", env="sorl/TorcsLaneKeeping-v0", seed=0, warmup_steps=0,
+                           env_kwargs={"track": "road/g-track-1", "max_episode_steps": 60,
+                                       "reward": "paper-a"})
+    env = sorl.make_env(cfg.env, **cfg.env_kwargs)
+    try:
+        agent = sorl.make_agent("so-ddpg", env, config=cfg)
+        sorl.train(agent, env, episodes=2, run_dir=run_dir, progress=False)
+    finally:
+        env.close()
+
+
+@pytest.mark.torcs
+def test_generalisation_on_unseen_tracks(tmp_path: Path) -> None:
+    rd = tmp_path / "run"
+    _short_run(rd)
+    tracks = ("road/e-track-2", "road/spring")
+    out = gen.evaluate_run(rd, tracks)
+    assert json.loads((rd / gen.FILE).read_text()) == out
+    assert [r["track"] for r in out["tracks"]] == list(tracks)
+    for r in out["tracks"]:
+        # the run's own settings on another track: at most its 60 steps an episode
+        for k in ("policy", "gated"):
+            assert 1 <= r[k]["length"] <= 60
+            assert r[k]["survived"] == (r[k]["length"] == 60)
+        # the proportional lane keeper holds the lane for 60 steps on either track
+        assert r["reference"]["survived"] and r["reference"]["length"] == 60
+        assert r["reference"]["return"] > 0
+        assert r["return_over_reference"] == pytest.approx(
+            r["policy"]["return"] / r["reference"]["return"], abs=1e-3)
+    frac = sum(r["policy"]["survived"] for r in out["tracks"]) / len(tracks)
+    assert out["survived_fraction"] == frac
+    assert "survived_fraction_gated" in out
+    # the command line: only converged runs are evaluated
+    assert gen.main([str(rd)]) == 0
+    summary = json.loads((rd / "summary.json").read_text())
+    assert summary["stop_reason"] != "converged" and gen.converged_runs(rd) == []
+
+
+def test_unknown_track_and_incomplete_run(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    with pytest.raises(ValueError, match="unknown track 'road/nope'"):
+        gen.evaluate_run(tmp_path, ("road/nope",))
+    with pytest.raises(gen.GeneraliseError, match="not a complete run"):
+        gen.evaluate_run(tmp_path, ("road/spring",))
+    assert gen.main([str(tmp_path), "--tracks", "road/nope"]) == 0  # no converged run: nothing
+    assert "no converged run" in capsys.readouterr().out
