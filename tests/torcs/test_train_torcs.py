@@ -6,10 +6,16 @@ import math
 import os
 import subprocess
 
+import jax
+import numpy as np
 import pytest
 
+import sorl
+from sorl.agent import Agent
+from sorl.checkpoint import load as load_checkpoint
 from sorl.cli import main
 from sorl.runlog import read_jsonl
+from sorl.survival.agent import SurvivalAgent
 
 pytestmark = pytest.mark.torcs
 
@@ -67,4 +73,32 @@ def test_so_ddpg_trains_on_real_torcs(tmp_path):
     assert list((rd / "traces").glob("episode-*.npz"))
     summary = read_jsonl(rd / "episodes.jsonl")[-1]
     assert summary["critic_loss"] is not None and math.isfinite(summary["critic_loss"])
+    _assert_labelled_and_d_trained(rd, eps)
     assert not _torcs_pids(), "no TORCS process left behind"
+
+
+def _assert_labelled_and_d_trained(rd, eps):
+    """The survival layer did its job: every episode that ended early labelled all its pairs,
+    the labelled buffer holds them, D's loss is reported and finite, and D's parameters moved
+    away from their initial values (a fresh agent of the same config and seed)."""
+    early = [e for e in eps if e["terminated"] and not e.get("sim_failure")]
+    assert early, "no episode ended early: nothing to label (the test's premise)"
+    for e in early:
+        assert e["labelled"] == e["length"] > 0, e
+    # after the first label, every episode end reports D's loss
+    first = eps.index(early[0])
+    losses = [e["danger_loss"] for e in eps[first + 1 :]]
+    assert losses and all(x is not None and math.isfinite(x) for x in losses), losses
+    agent = sorl.load(rd)
+    assert isinstance(agent, SurvivalAgent)
+    assert agent.labelled.size == sum(e["labelled"] for e in eps)
+    assert math.isfinite(agent.losses()["danger_loss"])
+    spaces = Agent.payload_spaces(load_checkpoint(rd / "checkpoints" / "latest.pkl"))
+    init, again, final = (
+        [np.asarray(x) for x in jax.tree.leaves(a.dstate.params)]
+        for a in (SurvivalAgent(agent.cfg, *spaces), SurvivalAgent(agent.cfg, *spaces), agent)
+    )
+    assert len(init) == len(final) > 0
+    assert all(map(np.array_equal, init, again)), "D's initialisation is not seeded"
+    assert not all(map(np.array_equal, init, final)), "D's parameters never changed"
+    assert all(np.isfinite(x).all() for x in final)
