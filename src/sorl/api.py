@@ -59,7 +59,7 @@ def make_env(env_id: str, **kwargs: Any) -> gym.Env:
         raise EnvError(f"bad env_kwargs for {env_id!r}: {e}") from None
 
 
-def _nest(algo: str, kwargs: dict[str, Any]) -> dict[str, Any]:
+def nest_settings(algo: str, kwargs: dict[str, Any]) -> dict[str, Any]:
     """Accept flat keyword settings (``actor_lr=...``, ``gate=...``) beside nested tables."""
     top = {f.name for f in dataclasses.fields(TrainConfig)}
     base = algo.removeprefix("so-")
@@ -86,7 +86,7 @@ def make_config(algo: str = "so-ddpg", **kwargs: Any) -> TrainConfig:
     """A validated :class:`TrainConfig` from an algorithm name and (flat or nested) settings."""
     if algo not in ALGOS:
         raise ConfigError(f"unknown algorithm {algo!r}; choose one of {', '.join(ALGOS)}")
-    return validate(merge(TrainConfig(algo=algo), _nest(algo, kwargs)))  # type: ignore[arg-type]
+    return validate(merge(TrainConfig(algo=algo), nest_settings(algo, kwargs)))  # type: ignore[arg-type]
 
 
 def _available_memory() -> int | None:

@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 
 from sorl.cli import main
-from sorl.experiments.grid import GridError, load_grid, load_grids
-from sorl.experiments.runner import prepare_results
+from sorl.experiments.grid import GridError, grids_in_all, load_grid, load_grids
+from sorl.experiments.manifest import prepare_results
 from tests.experiments.conftest import MINI
 
 
@@ -109,6 +109,7 @@ def test_results_dir_of_another_grid_or_preset_is_refused(
     assert err.count("\n") == 1 and "holds grid(s) other, not mini" in err
     assert main(["reproduce", str(MINI), "--preset", "paper", "--results", str(res)]) == 2
     assert "holds preset 'quick'" in capsys.readouterr().err
+    assert (res / "manifest.json").read_bytes() == before  # refused: nothing written
     manifest["grids"] = {"mini": {"plan_hash": "x", "variants": {}}}
     (res / "manifest.json").write_text(json.dumps(manifest))
     before = (res / "manifest.json").read_bytes()
@@ -126,3 +127,47 @@ def test_results_dir_of_another_grid_or_preset_is_refused(
     (protocol / "PROTOCOL.md").write_text("# protocol")
     m = prepare_results(protocol, [load_grid(str(MINI), "quick")], "quick")
     assert set(m["grids"]) == {"mini"}
+
+
+def test_all_is_the_grids_marked_in_all() -> None:
+    assert grids_in_all() == ["fig5", "fig6"]
+    assert [g.name for g in load_grids("all", "quick")] == ["fig5", "fig6"]
+
+
+def test_include_merges_the_recipe_beneath_the_grid(tmp_path: Path) -> None:
+    (tmp_path / "recipes").mkdir()
+    recipe, rest = BASE.split("[[variant]]", 1)
+    recipe = recipe.replace('name = "mini"\n', "").replace(
+        'title = "mini: DDPG vs SO-DDPG on InvertedPendulum-v5"\n', "")
+    (tmp_path / "recipes" / "r.toml").write_text(recipe)
+    grid = tmp_path / "g.toml"
+    grid.write_text('name = "mini"\ninclude = "recipes/r.toml"\n[settings.ddpg]\nbatch_size = 8'
+                    '\n\n[[variant]]' + rest)
+    g, ref = load_grid(str(grid), "quick"), load_grid(str(MINI), "quick")
+    assert g.settings["ddpg"] == {**ref.settings["ddpg"], "batch_size": 8}  # merged, grid wins
+    assert g.env_kwargs == ref.env_kwargs and g.episodes == ref.episodes
+    assert [p.name for p, _sha in g.includes] == ["r.toml"]
+    grid.write_text(grid.read_text().replace("batch_size = 8", "batch_size = 16"))
+    g = load_grid(str(grid), "quick")  # the same settings: the same runs and plan
+    assert [r.run_id for r in g.runs()] == [r.run_id for r in ref.runs()]
+    assert g.plan_hash() == ref.plan_hash()
+
+
+@pytest.mark.parametrize(
+    ("recipe", "message"),
+    [
+        (None, "include 'recipes/r.toml' of g.toml not found"),
+        ('include = "r.toml"\n', "include cycle g.toml -> r.toml -> r.toml"),
+        ('name = "x"\n', "recipe r.toml: unknown field 'name'"),
+        ("seeds = 'two'\n", "recipe r.toml: seeds must be int"),
+    ],
+)
+def test_bad_include(tmp_path: Path, recipe: str | None, message: str) -> None:
+    (tmp_path / "recipes").mkdir()
+    if recipe is not None:
+        (tmp_path / "recipes" / "r.toml").write_text(recipe)
+    grid = tmp_path / "g.toml"
+    grid.write_text('include = "recipes/r.toml"\n' + BASE)
+    with pytest.raises(GridError, match=message) as e:
+        load_grid(str(grid), "quick")
+    assert "\n" not in str(e.value)

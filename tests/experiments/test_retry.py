@@ -34,4 +34,7 @@ def test_crashed_run_is_retried_once_then_failed(tmp_path: Path) -> None:
     inv = json.loads((res / "manifest.json").read_text())["invocations"][-1]
     assert inv["runs_failed"] == [failed[0]["run_id"]]
     report = (res / "report.md").read_text()
-    assert f"`{failed[0]['run_id']}`: failed: RuntimeError: simulated crash 2" in report
+    # runs in seed order, variants in file order: ddpg seed 0 is the one that failed
+    assert failed[0]["variants"] == ["mini:ddpg"]
+    assert (f"`{failed[0]['run_id']}` (mini:ddpg, seed 0): failed: RuntimeError: simulated "
+            "crash 2") in report

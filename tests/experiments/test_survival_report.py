@@ -10,7 +10,7 @@ import pytest
 
 from sorl.cli import main
 from sorl.experiments.grid import GridError, load_grid
-from sorl.experiments.runner import prepare_results, write_manifest
+from sorl.experiments.manifest import prepare_results, write_manifest
 from tests.experiments.conftest import MINI
 from tests.experiments.test_report import _write_run
 

@@ -22,20 +22,20 @@ def _fail(prog: str, e: Exception) -> int:
 
 
 def reproduce_main(argv: list[str]) -> int:
-    """``sorl reproduce fig5|fig6|gate|avoid|all|GRID.toml [--preset P] [--seeds N] [--results DIR]
-    [--workers N] [--ray ADDRESS|auto|local]``."""
+    """``sorl reproduce GRID|all|GRID.toml [--preset P] [--seeds N] [--results DIR]
+    [--workers N] [--ray ADDRESS|auto|local]``; the grid names are the files of experiments/."""
+    from sorl.experiments.grid import grid_names, grid_titles, grids_in_all
+
+    names, in_all = grid_names(), grids_in_all()
+    listed = "; ".join(f"{n} ({t})" for n, t in grid_titles().items())
     p = _Parser(prog="sorl reproduce",
                 description="Run an experiment grid of the paper (see docs/reproduce.md).",
-                epilog="grids (experiments/*.toml): fig5 (DDPG against SO-DDPG, rewards A and "
-                       "B), fig6 (SO-DDPG with gaussian, step and ramp labels, and DDPG), gate "
-                       "(the paper's gate against the threshold gate), avoid (the threshold gate "
-                       "with the box reflection and with a throttle cut), fidelity (the "
-                       "lineage's noise and critic, the literal f), confirm (the confirmatory "
-                       "grid, docs/results/confirm/PROTOCOL.md), all (fig5 and fig6). presets: "
-                       "quick (CI-sized, minutes), small (2 seeds, 150 episodes per run), paper "
-                       "(5 seeds, 2000 episodes: days on 2 cores).")
-    p.add_argument("grid", help="fig5, fig6, gate, avoid, fidelity, confirm, all (fig5 + fig6), "
-                                "or a path to a grid .toml file")
+                epilog=f"grids (experiments/*.toml): {listed}; all: {' + '.join(in_all)} (the "
+                       "grid files with in_all = true, the paper's figures). presets: quick "
+                       "(CI-sized, minutes), small (2 seeds, 150 episodes per run), paper (the "
+                       "grid's full scale: days on 2 cores).")
+    p.add_argument("grid", help=f"{', '.join(names)}, all ({' + '.join(in_all)}), or a path "
+                                "to a grid .toml file")
     p.add_argument("--preset", default="paper",
                    help="a preset of the grid file: quick, small or paper (default: paper)")
     p.add_argument("--seeds", type=int, default=None, help="seeds per variant (default: grid's)")
@@ -121,7 +121,7 @@ def reproduce_main(argv: list[str]) -> int:
             return _fail("sorl reproduce", e)
         print(f"sorl reproduce: report in {path}", file=sys.stderr)
     if ns.commit:
-        from sorl.experiments.runner import commit_paths, result_paths
+        from sorl.experiments.commits import commit_paths, result_paths
 
         err = commit_paths(result_paths(Path(ns.results)), f"results: {Path(ns.results).name}")
         if err:

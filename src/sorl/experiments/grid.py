@@ -2,9 +2,10 @@
 
 A grid file names the environment, the variants (algorithm + settings, and the reward they are
 trained on), the seeds, the budget, the evaluation schedule, the pre-registered targets R* and
-presets (``[preset.quick]``, ``[preset.paper]``) that override any of these. Every field is
-checked strictly: an unknown field or a bad value is a :class:`GridError` naming the field.
-See ``docs/reproduce.md`` for the format.
+presets (``[preset.quick]``, ``[preset.paper]``) that override any of these. What grids share
+lives in a recipe file that a grid ``include``s (``experiments/recipes/``), its own keys merged
+over the recipe's. Every field is checked strictly: an unknown field or a bad value is a
+:class:`GridError` naming the field. See ``docs/reproduce.md`` for the format.
 """
 
 from __future__ import annotations
@@ -29,12 +30,44 @@ def _grids_dir() -> Path:
     """``./experiments`` when it holds grid files (a checkout), else the source tree's."""
     here = Path.cwd() / "experiments"
     return here if any(here.glob("*.toml")) else GRIDS_DIR
-NAMED = ("fig5", "fig6")
+
+
+def grid_names() -> list[str]:
+    """The named grids: the grid files of ``experiments/`` (recipes, in ``recipes/``, are not)."""
+    return sorted(p.stem for p in _grids_dir().glob("*.toml"))
+
+
+def grids_in_all() -> list[str]:
+    """What ``sorl reproduce all`` runs: the named grids whose file says ``in_all = true`` (the
+    paper's figures), in name order."""
+    out = []
+    for n in grid_names():
+        try:
+            raw = tomllib.loads((_grids_dir() / f"{n}.toml").read_text())
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError, OSError):
+            continue  # load_grid names the problem when the grid itself is asked for
+        if raw.get("in_all") is True:
+            out.append(n)
+    return out
+
+
+def grid_titles() -> dict[str, str]:
+    """Each named grid's title (its file's ``title``), for ``sorl reproduce --help``."""
+    out = {}
+    for n in grid_names():
+        try:
+            raw = tomllib.loads((_grids_dir() / f"{n}.toml").read_text())
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError, OSError):
+            raw = {}
+        out[n] = str(raw.get("title", n))
+    return out
 
 # Top-level keys a grid file (and a preset, except name/variant/claim/preset) may hold.
 _TOP = {
     "name": str,
     "title": str,
+    "include": str,
+    "in_all": bool,
     "env": str,
     "env_kwargs": dict,
     "seeds": int,
@@ -50,7 +83,9 @@ _TOP = {
     "claim": list,
     "preset": dict,
 }
-_PRESET_KEYS = set(_TOP) - {"name", "variant", "claim", "preset", "title"}
+_PRESET_KEYS = set(_TOP) - {"name", "variant", "claim", "preset", "title", "include", "in_all"}
+# What a recipe (an included file) may hold: the shared setting, not what names a grid.
+_RECIPE_KEYS = set(_TOP) - {"name", "title", "variant", "claim", "in_all"}
 _VARIANT_KEYS = {"name", "algo", "reward", "settings", "label"}
 _CLAIM_KEYS = {"id", "text", "kind", "pairs", "variants", "baseline", "alpha", "correction"}
 _CLAIM_KINDS = ("faster", "insensitive", "survival")
@@ -128,14 +163,6 @@ class RunSpec:
     seed: int
     config: dict[str, Any]  # nested TrainConfig settings, run_dir excluded
 
-    def train_config(self, run_dir: str | Path) -> Any:
-        """The validated :class:`~sorl.config.TrainConfig` of this run."""
-        from sorl.config import TrainConfig, from_dict, validate
-
-        data = copy.deepcopy(self.config)
-        data["run_dir"] = str(run_dir)
-        return validate(from_dict(TrainConfig, data))
-
 
 @dataclass
 class Grid:
@@ -159,12 +186,8 @@ class Grid:
     variants: list[Variant]
     claims: list[Claim] = field(default_factory=list)
     file_sha256: str = ""
-
-    def variant(self, name: str) -> Variant:
-        for v in self.variants:
-            if v.name == name:
-                return v
-        raise KeyError(name)
+    #: The recipe files the grid file includes (directly or through another), with their sha256.
+    includes: list[tuple[Path, str]] = field(default_factory=list)
 
     def target_for(self, v: Variant) -> float:
         """R* of variant ``v`` (by its reward; ``default`` when the env has no reward option)."""
@@ -248,7 +271,7 @@ def run_id(cfg: dict[str, Any]) -> str:
 
 
 def _run_config(g: Grid, v: Variant, seed: int) -> dict[str, Any]:
-    from sorl.api import _nest
+    from sorl.api import nest_settings
     from sorl.config import TrainConfig, merge, to_dict, validate
 
     env_kwargs = dict(g.env_kwargs)
@@ -273,8 +296,8 @@ def _run_config(g: Grid, v: Variant, seed: int) -> dict[str, Any]:
     }
     where = f"{g.path.name}: variant {v.name!r}"
     try:
-        cfg = merge(TrainConfig(algo=v.algo), _nest(v.algo, g.settings))  # type: ignore[arg-type]
-        cfg = merge(cfg, _nest(v.algo, v.settings))
+        cfg = merge(TrainConfig(algo=v.algo), nest_settings(v.algo, g.settings))  # type: ignore[arg-type]
+        cfg = merge(cfg, nest_settings(v.algo, v.settings))
         cfg = validate(merge(cfg, top))
     except ConfigError as e:
         raise GridError(f"{where}: {e}") from None
@@ -317,6 +340,11 @@ def _check_keys(where: str, data: dict[str, Any], known: set[str]) -> None:
 
 
 def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``over`` merged into a copy of ``base``: tables key by key, anything else replaced.
+
+    Not :func:`sorl.config.merge`: that one builds a TrainConfig, normalises ``-`` in keys and
+    replaces ``env_kwargs`` whole, whereas a preset's or a grid's ``env_kwargs`` (``{
+    max_episode_steps = 200 }``) must keep the recipe's other keys (``track``)."""
     out = copy.deepcopy(base)
     for k, v in over.items():
         if isinstance(v, dict) and isinstance(out.get(k), dict):
@@ -333,14 +361,12 @@ def load_grid(name: str, preset: str = "paper", seeds: int | None = None) -> Gri
     """
     path = grid_path(name)
     raw_bytes = path.read_bytes()
-    try:
-        raw = tomllib.loads(raw_bytes.decode())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise GridError(f"grid file {path} is not valid TOML ({e}); fix the syntax") from None
+    raw = _read_toml(path, raw_bytes, "grid file")
     where = path.name
     _check_keys(where, raw, set(_TOP))
     for k, v in raw.items():
         _check_type(where, k, v, _TOP[k])
+    raw, includes = _with_includes(path, raw, (path,))
     presets = raw.get("preset", {})
     for pname, pdata in presets.items():
         _check_type(where, f"preset.{pname}", pdata, dict)
@@ -413,9 +439,43 @@ def load_grid(name: str, preset: str = "paper", seeds: int | None = None) -> Gri
         variants=variants,
         claims=claims,
         file_sha256=hashlib.sha256(raw_bytes).hexdigest(),
+        includes=includes,
     )
     g.runs()  # builds every config: a bad setting fails here, naming the variant
     return g
+
+
+def _read_toml(path: Path, data: bytes, what: str) -> dict[str, Any]:
+    try:
+        return tomllib.loads(data.decode())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise GridError(f"{what} {path} is not valid TOML ({e}); fix the syntax") from None
+
+
+def _with_includes(path: Path, raw: dict[str, Any], chain: tuple[Path, ...]
+                   ) -> tuple[dict[str, Any], list[tuple[Path, str]]]:
+    """``raw`` (the contents of ``path``) with the recipe it includes merged beneath it, and
+    every file included on the way with its sha256. ``include`` is a path relative to the file
+    that names it; a recipe may include another; ``chain`` is the files that led here."""
+    inc = raw.get("include")
+    own = {k: v for k, v in raw.items() if k != "include"}
+    if inc is None:
+        return own, []
+    top = chain[0].name
+    p = path.parent / inc
+    if not p.is_file():
+        raise GridError(f"{top}: include {inc!r} of {path.name} not found ({p}); check the path")
+    if p.resolve() in {c.resolve() for c in chain}:
+        cycle = " -> ".join(c.name for c in (*chain, p))
+        raise GridError(f"{top}: include cycle {cycle}; a recipe cannot include itself")
+    data = p.read_bytes()
+    base = _read_toml(p, data, "recipe file")
+    where = f"{top}: recipe {p.name}"
+    _check_keys(where, base, _RECIPE_KEYS)
+    for k, v in base.items():
+        _check_type(where, k, v, _TOP[k])
+    base, more = _with_includes(p, base, (*chain, p))
+    return _deep_merge(base, own), [(p, hashlib.sha256(data).hexdigest()), *more]
 
 
 def _variant(where: str, i: int, v: Any) -> Variant:
@@ -486,6 +546,6 @@ def _claim(where: str, i: int, c: Any, names: set[str]) -> Claim:
 
 
 def load_grids(which: str, preset: str, seeds: int | None = None) -> list[Grid]:
-    """``fig5``, ``fig6``, ``all`` (both) or a path → the grids to run."""
-    names = list(NAMED) if which == "all" else [which]
+    """A named grid (``fig5``), ``all`` (:func:`grids_in_all`) or a path → the grids to run."""
+    names = grids_in_all() if which == "all" else [which]
     return [load_grid(n, preset, seeds) for n in names]

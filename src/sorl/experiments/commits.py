@@ -1,0 +1,70 @@
+"""``sorl reproduce --commit``: commit each run's small result files (logs, summary, traces; not
+checkpoints or TensorBoard events) to the git repository that holds the results directory as
+the run ends, and the report at the end, so that a grid that runs for days keeps what it
+finished."""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+from sorl.experiments.manifest import MANIFEST, ResultsError
+
+
+def git_toplevel(path: Path) -> Path:
+    """The work tree that holds ``path`` (which need not exist yet), or a :class:`ResultsError`."""
+    where = path.resolve()
+    while not where.is_dir():
+        where = where.parent
+    try:
+        out = subprocess.run(["git", "rev-parse", "--show-toplevel"], cwd=where,
+                             capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError) as e:
+        raise ResultsError(f"--commit needs git ({e}); install git or drop --commit") from None
+    if out.returncode != 0:
+        raise ResultsError(f"--commit: {path} is not inside a git work tree; choose --results "
+                           "inside the repository (e.g. docs/results/NAME) or drop --commit")
+    return Path(out.stdout.strip())
+
+
+def result_paths(results: Path, run_dir: Path | None = None) -> list[Path]:
+    """The files of ``results`` to keep in git: the manifest, the report and its figures, and
+    each run's (or only ``run_dir``'s) result files
+    (:func:`sorl.experiments.worker.result_files`)."""
+    from sorl.experiments.worker import result_files
+
+    paths = [p for p in (results / MANIFEST, results / "report.md") if p.exists()]
+    if run_dir is None:
+        paths += sorted((results / "figures").glob("*.png"))
+        dirs = sorted((results / "runs").glob("*"))
+    else:
+        dirs = [run_dir]
+    for d in dirs:
+        paths += [d / f for f in result_files(d)]
+    return paths
+
+
+def commit_paths(paths: list[Path], message: str) -> str | None:
+    """Commit exactly ``paths`` (forced past .gitignore; other staged changes are left alone).
+    Returns None on success or when nothing changed, else git's one-line complaint."""
+    if not paths:
+        return None
+    top = git_toplevel(paths[0].parent)
+    rel = [str(p.resolve().relative_to(top.resolve())) for p in paths]
+
+    def git(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(["git", *args], cwd=top, capture_output=True, text=True,
+                              timeout=60)
+
+    try:
+        add = git("add", "-f", "--", *rel)
+        if add.returncode != 0:
+            return (add.stderr.strip().splitlines() or ["git add failed"])[-1]
+        if git("diff", "--cached", "--quiet", "--", *rel).returncode == 0:
+            return None  # already committed as they are
+        c = git("commit", "-q", "--only", "-m", message, "--", *rel)
+    except (OSError, subprocess.SubprocessError) as e:
+        return str(e)
+    if c.returncode != 0:
+        return (c.stderr.strip().splitlines() or ["git commit failed"])[-1]
+    return None

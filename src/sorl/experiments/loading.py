@@ -1,0 +1,109 @@
+"""Loading a results directory for the report: each planned run's logs, summary, speed facts
+and metrics (:mod:`sorl.experiments.metrics`), grouped per grid and variant as the manifest
+plans them. Only complete runs (``summary.json``) enter the statistics; failed and unfinished
+runs keep their state."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from sorl.experiments import metrics
+from sorl.experiments.manifest import ResultsError, read_manifest, run_variants
+from sorl.runlog import read_jsonl
+
+
+@dataclass
+class Run:
+    """One run directory as the report sees it."""
+
+    run_id: str
+    dir: Path
+    state: str  # done | failed | incomplete | missing
+    episodes: list[dict[str, Any]] = field(default_factory=list)
+    evals: list[dict[str, Any]] = field(default_factory=list)
+    summary: dict[str, Any] = field(default_factory=dict)
+    speed: dict[str, Any] = field(default_factory=dict)
+    errors: list[str] = field(default_factory=list)
+    m: dict[str, Any] = field(default_factory=dict)
+    #: What the run is: its ``grid:variant`` names in the manifest (a shared run has several)
+    #: and its seed; the run id alone names only algorithm, reward, label and seed.
+    names: list[str] = field(default_factory=list)
+    seed: int | None = None
+
+    @property
+    def label(self) -> str:
+        """``grid:variant`` of every grid that plans the run, e.g. ``avoid:so-ddpg-a-...``."""
+        return ", ".join(self.names)
+
+
+def _json(p: Path) -> dict[str, Any]:
+    try:
+        return json.loads(p.read_text())
+    except (OSError, json.JSONDecodeError):
+        return {}
+
+
+def load_run(results: Path, run_id: str, target: float, budget: int) -> Run:
+    d = results / "runs" / run_id
+    status = _json(d / "status.json")
+    if (d / "summary.json").exists():
+        state = "done"
+    elif status.get("state") == "failed":
+        state = "failed"
+    elif d.exists():
+        state = "incomplete"
+    else:
+        state = "missing"
+    r = Run(run_id, d, state, read_jsonl(d / "episodes.jsonl"), read_jsonl(d / "evals.jsonl"),
+            _json(d / "summary.json"), _json(d / "speed.json"), list(status.get("errors", [])))
+    r.m = metrics.run_metrics(r.episodes, r.evals, target, budget)
+    return r
+
+
+@dataclass
+class VariantData:
+    name: str
+    algo: str
+    reward: str | None
+    label: str | None
+    target: float
+    budget: int
+    runs: list[Run]
+
+    @property
+    def done(self) -> list[Run]:
+        return [r for r in self.runs if r.state == "done"]
+
+    def conv(self) -> tuple[list[float], list[bool]]:
+        return ([float(r.m["convergence_episode"]) for r in self.done],
+                [bool(r.m["converged"]) for r in self.done])
+
+    def final(self) -> list[float]:
+        return [r.m["final_return"] for r in self.done if math.isfinite(r.m["final_return"])]
+
+
+def load_results(results: Path) -> tuple[dict[str, Any], dict[str, dict[str, VariantData]]]:
+    """The manifest and, per grid and variant, its runs with their metrics."""
+    m = read_manifest(results)
+    if m is None:
+        raise ResultsError(f"{results} has no manifest.json: not a results directory written "
+                           "by sorl reproduce; check the path")
+    grids: dict[str, dict[str, VariantData]] = {}
+    cache: dict[str, Run] = {}
+    names = run_variants(m)
+    for gname, g in m["grids"].items():
+        grids[gname] = {}
+        for vname, v in g["variants"].items():
+            runs = []
+            for seed, rid in enumerate(v["runs"]):  # a variant's runs are listed by seed
+                if rid not in cache:
+                    cache[rid] = load_run(results, rid, float(v["target"]), int(g["episodes"]))
+                    cache[rid].names, cache[rid].seed = names.get(rid, []), seed
+                runs.append(cache[rid])
+            grids[gname][vname] = VariantData(vname, v["algo"], v.get("reward"), v.get("label"),
+                                              float(v["target"]), int(g["episodes"]), runs)
+    return m, grids

@@ -1,0 +1,156 @@
+"""The report's tables (Markdown lines): per variant, per survival claim, speed, and every
+run with what it is (``grid:variant``, seed)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sorl.experiments import stats
+from sorl.experiments.claims import claim_variants, p_value, survival_comparisons
+from sorl.experiments.figures import fig_km
+from sorl.experiments.loading import Run, VariantData
+
+
+def fmt(x: float, digits: int = 2) -> str:
+    """``x`` with ``digits`` decimals (— when it is missing or not finite)."""
+    return "—" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
+
+
+def _g(x: float) -> str:
+    return "—" if x is None or not math.isfinite(x) else f"{x:.3g}"
+
+
+def _mean(xs: list[float]) -> float:
+    xs = [x for x in xs if x is not None and math.isfinite(x)]
+    return float(np.mean(xs)) if xs else float("nan")
+
+
+def variant_table(variants: dict[str, VariantData], reps: int) -> list[str]:
+    rows = ["| variant | runs (done/planned) | converged | episodes to convergence, IQM [95% CI] "
+            "| final return, IQM [95% CI] | training survival | crashes / 1000 ep "
+            "| gate activations / ep |",
+            "|---|---|---|---|---|---|---|---|"]
+    for v in variants.values():
+        done = v.done
+        bad = sum(r.state == "failed" for r in v.runs)
+        runs = f"{len(done)}/{len(v.runs)}" + (f" ({bad} failed)" if bad else "")
+        if done:
+            x, c = v.conv()
+            ci = stats.iqm(x, reps=reps)
+            lb = "≥ " if stats.iqm_is_lower_bound(x, [not k for k in c]) else ""
+            conv = ci.fmt(0, lb) + ("" if all(c) else f" ({len(c) - sum(c)} censored at "
+                                                      f"{v.budget})")
+            fin = v.final()
+            fr = stats.iqm(fin, reps=reps).fmt(0) if fin else "—"
+            surv = fmt(_mean([r.m["survival_rate"] for r in done]))
+            crash = fmt(_mean([r.m["crashes_per_1000"] for r in done]), 0)
+            gate = (fmt(_mean([r.m["gate_activations_per_episode"] for r in done]), 1)
+                    if v.algo.startswith("so-") else "—")
+            nconv = f"{sum(c)}/{len(c)}"
+        else:
+            conv = fr = surv = crash = gate = nconv = "—"
+        rows.append(f"| {v.name} | {runs} | {nconv} | {conv} | {fr} | {surv} | {crash} | {gate} |")
+    return rows
+
+
+def survival_lines(gname: str, c: dict[str, Any], variants: dict[str, VariantData],
+                   figs: Path, reps: int) -> list[str]:
+    """The Kaplan-Meier figure and the table of a survival claim."""
+    if any(not variants[n].done for n in claim_variants(c)):
+        return [f"Claim {c['id']}: no survival analysis yet (a variant has no complete run).", ""]
+    cs = survival_comparisons(c, variants)
+    horizon = max(variants[n].budget for p in c["pairs"] for n in p)
+    corr = str(c.get("correction", "holm"))
+    lines = [f"Claim {c['id']} ({c['text']}): episodes to convergence censored at H = "
+             f"{horizon}; rule fixed in the grid file: supported when the one-sided log-rank p"
+             + (" (Holm-adjusted over the comparisons)" if corr == "holm" else "")
+             + f" < {c.get('alpha', 0.05)}.", "",
+             "| comparison | n | converged by H | median episodes | RMST at H | "
+             "RMST difference [95% CI] | log-rank Z | log-rank p (one-sided) | Fisher p "
+             f"(one-sided) | {'Holm-adjusted p' if corr == 'holm' else 'p used'} | "
+             "P(converges faster), description | verdict |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+
+    def med(x: float | None) -> str:
+        return "not reached" if x is None else f"{x:.0f}"
+
+    for x in cs:
+        (xa, ca), (xb, cb) = variants[x.arm].conv(), variants[x.baseline].conv()
+        if any(ca) or any(cb):
+            pi = stats.probability_of_improvement(xa, xb, lower_is_better=True,
+                                                  reps=reps).fmt(2)
+        else:
+            pi = "—"
+        lines.append(
+            f"| {x.arm} vs {x.baseline} | {x.n[0]} / {x.n[1]} | {x.converged[0]} / "
+            f"{x.converged[1]} | {med(x.median[0])} / {med(x.median[1])} | {x.rmst[0]:.0f} / "
+            f"{x.rmst[1]:.0f} | {x.rmst_diff.fmt(0)} | {fmt(x.z, 2)} | {p_value(x.p_logrank)} | "
+            f"{p_value(x.p_fisher)} | {p_value(x.p_holm)} | {pi} | **{x.verdict}** |")
+    lines.append("")
+    p = fig_km(gname, c, variants, figs)
+    if p is not None:
+        lines += [f"![{p.stem}](figures/{p.name})", ""]
+    return lines
+
+
+def run_bound_s(r: Run, rate: float, concurrent: int) -> float:
+    """The run's lower bound: updates × FLOPs per update ÷ (matmul rate × the machine share it
+    had). The run's own ``speed.json`` gives the rate and share when it has them (runs since
+    they were recorded); otherwise ``rate`` and ``concurrent`` runs sharing the machine."""
+    from sorl.experiments.speed import lower_bound_s
+
+    sp = r.speed
+    rate = float(sp.get("matmul_flops") or rate)
+    k = int(sp.get("concurrent_runs") or concurrent)
+    cores, total = sp.get("cores"), sp.get("machine_cores")
+    share = 1.0 / max(k, 1)
+    if cores and total:
+        share = min(share, cores / total)
+    return lower_bound_s(int(r.summary.get("updates", 0)),
+                         float(sp.get("flops_per_update") or "nan"), rate * share)
+
+
+def speed_rows(
+    variants: dict[str, VariantData], rate: float, concurrent: int
+) -> tuple[list[str], list[float]]:
+    """The speed table's lines, and each variant's wall / bound."""
+    ratios: list[float] = []
+    rows = ["| variant | complete runs | updates (sum) | wall s (sum) | MFLOP / update "
+            "| lower bound s (sum) | wall / bound |", "|---|---|---|---|---|---|---|"]
+    for v in variants.values():
+        done = v.done
+        if not done:
+            continue
+        ups = sum(int(r.summary.get("updates", 0)) for r in done)
+        wall = sum(float(r.summary.get("wall_s", 0.0)) for r in done)
+        fl = [float(r.speed["flops_per_update"]) for r in done
+              if r.speed.get("flops_per_update")]
+        flops = float(np.mean(fl)) if fl else float("nan")
+        bound = sum(run_bound_s(r, rate, concurrent) for r in done)
+        ratio = wall / bound if bound > 0 else float("nan")
+        ratios.append(ratio)
+        rows.append(f"| {v.name} | {len(done)} | {ups} | {wall:.0f} | {fmt(flops / 1e6, 3)} "
+                    f"| {_g(bound)} | {_g(ratio)} |")
+    return rows, ratios
+
+
+def runs_table(grids: dict[str, dict[str, VariantData]]) -> list[str]:
+    """Every planned run once, by id, with what it is (its ``grid:variant`` names and seed),
+    its state and the episodes it logged: the run id names only algorithm, reward, label and
+    seed, so two arms of a grid can look alike (docs/reproduce.md, "Run ids")."""
+    rows = ["| run id | grid:variant | seed | state | episodes |", "|---|---|---|---|---|"]
+    seen: set[str] = set()
+    for vs in grids.values():
+        for v in vs.values():
+            for r in v.runs:
+                if r.run_id in seen:
+                    continue
+                seen.add(r.run_id)
+                seed = "—" if r.seed is None else r.seed
+                rows.append(f"| `{r.run_id}` | {r.label or '—'} | {seed} | {r.state} | "
+                            f"{len(r.episodes)} |")
+    return rows
