@@ -1,5 +1,6 @@
 """Grid resume: kill `sorl reproduce` mid-grid, run it again: complete runs are not re-run (their
-files are untouched), the interrupted one resumes from its checkpoint, the rest finish."""
+files are untouched), the interrupted one resumes from its checkpoint (not from scratch), the
+rest finish."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from sorl import checkpoint
 from sorl.runlog import read_jsonl
 from tests.experiments.conftest import MINI
 
@@ -51,6 +53,12 @@ def test_kill_mid_grid_and_rerun(tmp_path: Path) -> None:
         proc.wait()
     before = {d.name: _fingerprint(d) for d in done}
     killed = partial[0].name
+    # What the killed run had checkpointed: the episodes before it, as logged then. A resumed run
+    # keeps those lines as they are (the logs are cut back to the checkpoint); a run started
+    # again from scratch rewrites them (their wall_s differ).
+    at = checkpoint.load(runs / killed)["progress"]["episode"]
+    assert at >= 1, "the killed run had no checkpointed episode"
+    logged = (runs / killed / "episodes.jsonl").read_bytes().splitlines(keepends=True)[:at]
     out = subprocess.run(args, capture_output=True, text=True, timeout=480)
     assert out.returncode == 0, out.stderr
     assert f"{len(done)} already complete" in out.stderr
@@ -61,4 +69,6 @@ def test_kill_mid_grid_and_rerun(tmp_path: Path) -> None:
     for name, fp in before.items():
         assert _fingerprint(runs / name) == fp, f"{name} was re-run"
     assert f"start {killed}" in out.stderr
+    resumed = (runs / killed / "episodes.jsonl").read_bytes().splitlines(keepends=True)
+    assert resumed[:at] == logged, f"{killed} started again instead of resuming from episode {at}"
     assert len(list(runs.glob("*"))) == 4
