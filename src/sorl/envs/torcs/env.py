@@ -2,7 +2,7 @@
 
 One TORCS process per episode: ``reset`` (re)launches ``torcs-bin`` on the instance's own UDP
 port (~20-35 ms), every ``step`` is one UDP request/reply with the robot (0.02 s of simulated
-time; 0.022 s after the start countdown, see DESIGN.md). A dead or silent simulator is detected
+time; 0.022 s after the start countdown, see docs/torcs.md). A dead or silent simulator is detected
 within ``sim_timeout_s``, killed, and reported as a truncation with ``info["sim_failure"]``;
 one that dies before the first observation of an episode is relaunched by ``reset`` itself.
 """
