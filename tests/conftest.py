@@ -2,9 +2,26 @@
 
 from __future__ import annotations
 
+import atexit
+import os
+import shutil
+import tempfile
+
 import gymnasium as gym
 import numpy as np
 import pytest
+
+# The suite compiles the same functions in many processes (the learning tests' seeds, the grid
+# workers, the TORCS runs): one JAX compilation cache for this session, inherited by every child
+# process, compiles each once. A fresh directory per session, so no run depends on another's;
+# the executables are the ones XLA would build anyway, so no result changes. A caller's own
+# JAX_COMPILATION_CACHE_DIR is kept.
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    _cache = tempfile.mkdtemp(prefix="sorl-tests-jax-cache-")
+    atexit.register(shutil.rmtree, _cache, ignore_errors=True)
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 
 
 class NaNObsAfter(gym.Wrapper):
