@@ -23,14 +23,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
-import platform
 import tempfile
 import time
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-from _common import write_json
+from _common import confirm_config, pendulum_twin, write_json
 
 #: (module, class, method, part). Classes are patched in place, for this process only.
 HOOKS: list[tuple[str, str, str, str]] = [
@@ -216,28 +215,6 @@ def profile(clock: Clock, config: dict[str, Any], unit: str, warm: int, n: int,
             "device_call_ms": {k: 1e3 * v for k, v in shares.items()}}
 
 
-def _torcs_config(variant: str) -> dict[str, Any]:
-    """A run of the confirmatory grid (experiments/confirm.toml), seed 0."""
-    from sorl.experiments.grid import load_grid
-
-    runs = [r for r in load_grid("confirm").runs() if r.seed == 0]
-    for r in runs:
-        if r.variant == variant:
-            return r.config
-    names = ", ".join(r.variant for r in runs)
-    raise SystemExit(f"--variant {variant!r}: experiments/confirm.toml has {names}")
-
-
-def _pendulum_config(torcs: dict[str, Any]) -> dict[str, Any]:
-    """The same learner on InvertedPendulum-v5 (no TORCS options, Gaussian noise in its box)."""
-    c = {k: v for k, v in torcs.items() if k not in ("env_kwargs", "env")}
-    c["env"] = "InvertedPendulum-v5"
-    c["ddpg"] = {**c.get("ddpg", {}), "noise": "gaussian", "ou_theta": [0.15],
-                 "ou_mu": [0.0], "ou_sigma": [0.2]}
-    c["warmup_steps"] = 500
-    return c
-
-
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--episodes", type=int, default=30, help="TORCS training episodes timed")
@@ -248,18 +225,18 @@ def main() -> None:
                    help="the run of experiments/confirm.toml to profile (seed 0)")
     p.add_argument("--out", default="benchmarks/out/step_profile.json")
     ns = p.parse_args()
+    from sorl.experiments.facts import machine
     from sorl.experiments.speed import matmul_rate
 
     rate = matmul_rate(reps=20)
-    torcs = _torcs_config(ns.variant)
-    res: dict[str, Any] = {"machine": platform.processor() or platform.machine(),
-                           "matmul_flops": rate}
+    torcs = confirm_config(ns.variant)
+    res: dict[str, Any] = {"machine": machine()["cpu"], "matmul_flops": rate}
     clock = Clock()
     install(clock)
     with tempfile.TemporaryDirectory(prefix="sorl-profile-") as tmp:
         for name, cfg, unit, warm, n in (
             ("torcs", torcs, "episodes", ns.warm_episodes, ns.episodes),
-            ("pendulum", _pendulum_config(torcs), "steps", 1500, ns.pendulum_steps),
+            ("pendulum", pendulum_twin(torcs), "steps", 1500, ns.pendulum_steps),
         ):
             r = profile(clock, cfg, unit, warm, n, Path(tmp) / name)
             res[name] = r
