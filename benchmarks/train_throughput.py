@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import time
@@ -105,6 +104,7 @@ def main() -> None:
                    help="python with stable-baselines3 (default: this one, if it has it)")
     p.add_argument("--out", default="benchmarks/out/train_throughput.json")
     ns = p.parse_args()
+    from sorl.experiments.facts import machine
     from sorl.experiments.speed import matmul_rate, small_dot_rate
 
     threads = os.cpu_count() or 1
@@ -114,7 +114,7 @@ def main() -> None:
     dot_rate = small_dot_rate(32, (300, 600), 5)
     print(f"float32 matmul rate: {rate / 1e9:.1f} GFLOP/s (1024x1024); at the update's "
           f"batch-32 shapes {dot_rate / 1e9:.1f} GFLOP/s = {100 * dot_rate / rate:.0f}% of it")
-    res: dict[str, object] = {"machine": platform.processor() or platform.machine(),
+    res: dict[str, object] = {"machine": machine()["cpu"],
                               "cores": threads, "matmul_flops": rate, "batch32_dot_flops": dot_rate,
                               "steps": ns.steps}
     for algo, r in sorl_rates(ns.steps, ns.warmup).items():
@@ -140,8 +140,9 @@ def main() -> None:
         res["sb3_ddpg"] = None
         last = (proc.stderr.strip().splitlines() or ["?"])[-1]
         print(f"SB3 baseline skipped ({last}); install with pip install -e .[bench]")
-    res["so_cost_per_step"] = res["sorl_ddpg"]["steps_per_s"] / res["sorl_so-ddpg"]["steps_per_s"]
-    print(f"SO-DDPG cost per step / DDPG: {res['so_cost_per_step']:.2f}x")
+    # wall time per step of SO-DDPG over DDPG's (issue 10's bar: at most 1.05)
+    res["so_over_ddpg"] = res["sorl_ddpg"]["steps_per_s"] / res["sorl_so-ddpg"]["steps_per_s"]
+    print(f"SO-DDPG time per step / DDPG's: {res['so_over_ddpg']:.2f}x")
     write_json(ns.out, res)
 
 
