@@ -22,6 +22,14 @@ def _plt() -> Any:
     return plt
 
 
+def _save(fig: Any, p: Path) -> Path:
+    """Lay out ``fig``, write it to ``p`` and free it."""
+    fig.tight_layout()
+    fig.savefig(p)
+    _plt().close(fig)
+    return p
+
+
 _COLOURS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#17becf"]
 
 
@@ -60,11 +68,7 @@ def fig_curves(gname: str, variants: dict[str, VariantData], out: Path) -> Path 
         plt.close(fig)
         return None
     fig.suptitle("Running max of episode return; band: min-max across seeds", fontsize=9)
-    fig.tight_layout()
-    p = out / f"{gname}-curves.png"
-    fig.savefig(p)
-    plt.close(fig)
-    return p
+    return _save(fig, out / f"{gname}-curves.png")
 
 
 def fig_convergence(gname: str, variants: dict[str, VariantData], out: Path) -> Path | None:
@@ -97,11 +101,7 @@ def fig_convergence(gname: str, variants: dict[str, VariantData], out: Path) -> 
     if uniq:
         ax.legend(uniq.values(), uniq.keys(), fontsize=8, loc="lower left")
     ax.grid(alpha=0.3, axis="y")
-    fig.tight_layout()
-    p = out / f"{gname}-convergence.png"
-    fig.savefig(p)
-    plt.close(fig)
-    return p
+    return _save(fig, out / f"{gname}-convergence.png")
 
 
 def _traces(run: Run) -> list[tuple[int, dict[str, np.ndarray]]]:
@@ -216,8 +216,4 @@ def fig_km(gname: str, c: dict[str, Any], variants: dict[str, VariantData], out:
                  fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="lower left")
-    fig.tight_layout()
-    p = out / f"{gname}-km-claim{c['id']}.png"
-    fig.savefig(p)
-    plt.close(fig)
-    return p
+    return _save(fig, out / f"{gname}-km-claim{c['id']}.png")
