@@ -59,3 +59,25 @@ def test_unknown_track_and_incomplete_run(tmp_path: Path, capsys: pytest.Capture
         gen.evaluate_run(tmp_path, ("road/spring",))
     assert gen.main([str(tmp_path), "--tracks", "road/nope"]) == 0  # no converged run: nothing
     assert "no converged run" in capsys.readouterr().out
+
+
+@pytest.mark.torcs
+def test_reproduce_evaluates_a_converged_run(tmp_path: Path) -> None:
+    """A grid run that converges is evaluated on the grid's ``generalise`` tracks by its worker
+    (while its checkpoint is there), the file is a result file, and the report shows it."""
+    from sorl.cli import main
+
+    grid = Path(__file__).parent / "grids" / "torcs-converge.toml"
+    res = tmp_path / "results"
+    assert main(["reproduce", str(grid), "--results", str(res), "--workers", "1",
+                 "--no-progress"]) == 0
+    (rd,) = (res / "runs").iterdir()
+    assert json.loads((rd / "summary.json").read_text())["stop_reason"] == "converged"
+    out = json.loads((rd / gen.FILE).read_text())
+    assert [t["track"] for t in out["tracks"]] == ["road/spring", "road/e-track-2"]
+    assert all(t["reference"]["length"] == 10 for t in out["tracks"])
+    report = (res / "report.md").read_text()
+    assert "## Generalisation" in report and "| torcs-converge:so-ddpg s0 |" in report
+    from sorl.experiments.worker import result_files
+
+    assert gen.FILE in result_files(rd)

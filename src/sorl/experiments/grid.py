@@ -77,6 +77,7 @@ _TOP = {
     "confirm_evals": int,
     "trace_every": int,
     "checkpoint_every": int,
+    "generalise": list,
     "target": (dict, float, int),
     "settings": dict,
     "variant": list,
@@ -188,6 +189,9 @@ class Grid:
     file_sha256: str = ""
     #: The recipe files the grid file includes (directly or through another), with their sha256.
     includes: list[tuple[Path, str]] = field(default_factory=list)
+    #: Tracks each run that converges is evaluated on (sorl.experiments.generalise); not part of
+    #: what a run computes, so not of its id or the plan.
+    generalise: tuple[str, ...] = ()
 
     def target_for(self, v: Variant) -> float:
         """R* of variant ``v`` (by its reward; ``default`` when the env has no reward option)."""
@@ -421,6 +425,7 @@ def load_grid(name: str, preset: str = "paper", seeds: int | None = None) -> Gri
                             f"{key!r} entry (R* per reward)")
     claims = [_claim(where, i, c, set(names)) for i, c in enumerate(data.get("claim", []))]
     g = Grid(
+        generalise=_generalise_tracks(where, data),
         name=str(data["name"]),
         title=str(data.get("title", data["name"])),
         path=path,
@@ -443,6 +448,20 @@ def load_grid(name: str, preset: str = "paper", seeds: int | None = None) -> Gri
     )
     g.runs()  # builds every config: a bad setting fails here, naming the variant
     return g
+
+
+def _generalise_tracks(where: str, data: dict[str, Any]) -> tuple[str, ...]:
+    """The grid's ``generalise`` tracks: by default, on TORCS, the protocol's five road tracks
+    (docs/results/confirm/PROTOCOL.md); ``generalise = []`` turns it off."""
+    from sorl.experiments.generalise import TRACKS
+
+    tracks = data.get("generalise")
+    if tracks is None:
+        return TRACKS if "Torcs" in str(data.get("env", "")) else ()
+    if not all(isinstance(t, str) for t in tracks):
+        raise GridError(f"{where}: generalise must be a list of track names such as "
+                        "\"road/spring\"")
+    return tuple(tracks)
 
 
 def _read_toml(path: Path, data: bytes, what: str) -> dict[str, Any]:

@@ -18,7 +18,14 @@ from sorl.experiments.claims import claim_verdicts
 from sorl.experiments.facts import git_commit, machine
 from sorl.experiments.figures import fig_convergence, fig_curves, fig_track_map
 from sorl.experiments.loading import load_results
-from sorl.experiments.tables import fmt, runs_table, speed_rows, survival_lines, variant_table
+from sorl.experiments.tables import (
+    fmt,
+    generalisation_rows,
+    runs_table,
+    speed_rows,
+    survival_lines,
+    variant_table,
+)
 
 
 def write_report(results: Path, reps: int | None = None) -> Path:
@@ -133,6 +140,13 @@ def write_report(results: Path, reps: int | None = None) -> Path:
                 lines += ["**A wall / bound below 1 is impossible**: the matmul rate was "
                           "measured while the machine was busy (too low). Treat these ratios "
                           "as unknown.", ""]
+    gen = generalisation_rows(grids)
+    if gen:
+        lines += ["## Generalisation", "",
+                  "Each run that converged, evaluated once on tracks it never saw, noise-free "
+                  "and gate-free (and through its gate): the fraction of tracks survived, and "
+                  "per track its return / the reference controller's (80 km/h) on that track, "
+                  "`s` where it survived (`sorl.experiments.generalise`).", "", *gen, ""]
     bad = {r.run_id: r for vs in grids.values() for v in vs.values() for r in v.runs
            if r.state != "done"}
     lines += ["## Runs not in the statistics", ""]

@@ -157,6 +157,7 @@ def run_grids(
     manifest["invocations"].append(inv)
     write_manifest(results, manifest)
     budgets = {r.run_id: int(r.config["episodes"]) for r in unique_runs(grids)}
+    tracks = {g.name: g.generalise for g in grids}
     names = run_variants(manifest)
     states = [RunState(r, results / "runs" / r.run_id, budgets[r.run_id],
                        names=tuple(names.get(r.run_id, ())))
@@ -238,7 +239,8 @@ def run_grids(
                     config = {**config, "stop_at_unix": stop_at - margin(s)}
                 task = {"run_dir": str(s.dir), "config": config,
                         "results": str(results), "token": token, "cpus": slots[slot],
-                        "workers": workers, "matmul_flops": rate}
+                        "workers": workers, "matmul_flops": rate,
+                        "generalise": list(tracks.get(s.spec.grid, ()))}
                 h = backend.submit(task)
                 running[h], slot_of[h] = s, slot
                 view.log(f"start {s.who}" + (f" (attempt {s.attempts})"

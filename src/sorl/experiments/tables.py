@@ -154,3 +154,35 @@ def runs_table(grids: dict[str, dict[str, VariantData]]) -> list[str]:
                 rows.append(f"| `{r.run_id}` | {r.label or '—'} | {seed} | {r.state} | "
                             f"{len(r.episodes)} |")
     return rows
+
+
+def generalisation_rows(grids: dict[str, dict[str, VariantData]]) -> list[str]:
+    """One row per converged run with a ``generalisation.json``: the tracks it survives
+    (gate-free, and gated for SO runs) and, per track, its return over the reference
+    controller's (``s`` marks a track survived). Empty when no run has the file."""
+    import json
+
+    from sorl.experiments.generalise import FILE
+
+    rows: list[str] = []
+    seen: set[str] = set()
+    for vs in grids.values():
+        for v in vs.values():
+            for r in v.done:
+                p = r.dir / FILE
+                if r.run_id in seen or not p.exists():
+                    continue
+                seen.add(r.run_id)
+                g = json.loads(p.read_text())
+                tracks = g["tracks"]
+                if not rows:
+                    names = " | ".join(t["track"].split("/")[-1] for t in tracks)
+                    rows = [f"| run | survived | survived, gated | {names} |",
+                            "|---|---|---|" + "---|" * len(tracks)]
+                gated = g.get("survived_fraction_gated")
+                cells = " | ".join(
+                    f"{fmt(t['return_over_reference'])}{' s' if t['policy']['survived'] else ''}"
+                    if t.get("return_over_reference") is not None else "—" for t in tracks)
+                rows.append(f"| {r.label} s{r.seed} | {g['survived_fraction']:.0%} | "
+                            f"{'—' if gated is None else f'{gated:.0%}'} | {cells} |")
+    return rows

@@ -18,7 +18,7 @@ from typing import Any
 #: shared results dir, what ``--reuse`` copies and ``--commit`` commits (with the traces).
 #: Checkpoints (they hold the replay buffer) and TensorBoard events are not results.
 RESULT_FILES = ("config.toml", "episodes.jsonl", "evals.jsonl", "speed.json", "status.json",
-                "summary.json")
+                "generalisation.json", "summary.json")
 
 
 def result_files(run_dir: Path) -> list[str]:
@@ -87,4 +87,22 @@ def _train(rd: Path, config: dict[str, Any], task: dict[str, Any]) -> dict[str, 
              "cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
              else os.cpu_count(), "machine_cores": os.cpu_count()}
     (rd / "speed.json").write_text(json.dumps(speed) + "\n")
+    if summary.get("stop_reason") == "converged" and task.get("generalise"):
+        # now, while the checkpoint is on this machine: it is not committed
+        _generalise(rd, tuple(task["generalise"]))
     return summary
+
+
+def _generalise(rd: Path, tracks: tuple[str, ...]) -> None:
+    """Evaluate a converged run on unseen tracks; a failure is logged, never fails the run
+    (``python -m sorl.experiments.generalise RUN_DIR`` redoes it on this machine)."""
+    import logging
+
+    from sorl.experiments.generalise import evaluate_run
+
+    try:
+        evaluate_run(rd, tracks)
+    except Exception as e:
+        logging.getLogger("sorl").warning(
+            "generalisation of %s failed (%s); redo it with python -m "
+            "sorl.experiments.generalise %s on this machine", rd.name, e, rd)
