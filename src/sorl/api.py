@@ -12,8 +12,8 @@ from typing import Any
 
 import gymnasium as gym
 
-from sorl import checkpoint
 from sorl.agent import Agent
+from sorl.checkpoint import load as load_checkpoint
 from sorl.config import ALGOS, TrainConfig, from_dict, load_toml, merge, to_dict, validate
 from sorl.errors import ConfigError, EnvError, ResumeError, SorlError
 
@@ -34,8 +34,7 @@ RESUMABLE = {
 
 def make_env(env_id: str, **kwargs: Any) -> gym.Env:
     """``gymnasium.make`` with sorl's environments registered and a clear unknown-id error."""
-    import sorl  # noqa: F401  (registers sorl/TorcsLaneKeeping-v0)
-
+    # sorl/TorcsLaneKeeping-v0 is registered: importing sorl.api ran sorl/__init__.py first
     try:
         return gym.make(env_id, **kwargs)
     except gym.error.Error as e:
@@ -233,7 +232,7 @@ def train(
     eval_env: gym.Env | None = None,
 ) -> dict[str, Any]:
     """Train ``agent`` on ``env``; returns the run summary (also in ``RUN_DIR/summary.json``)."""
-    from sorl import trainer
+    from sorl.trainer import CKPT, run
 
     changes: dict[str, Any] = {}
     if steps is not None:
@@ -250,13 +249,13 @@ def train(
     )
     validate(cfg)
     rd = Path(cfg.run_dir)
-    if not resume and ((rd / trainer.CKPT).exists() or (rd / "config.toml").exists()):
+    if not resume and ((rd / CKPT).exists() or (rd / "config.toml").exists()):
         raise ResumeError(
             f"{rd} already holds a run; resume it (--resume {rd}) or choose a new --run-dir"
         )
     check_run_dir_writable(rd)
     agent.cfg = cfg
-    return trainer.run(agent, env, rd, resume=resume, eval_env=eval_env)
+    return run(agent, env, rd, resume=resume, eval_env=eval_env)
 
 
 def resume_config(run_dir: str | Path, overrides: dict[str, Any]) -> TrainConfig:
@@ -293,13 +292,13 @@ def evaluate(
     """
     import numpy as np
 
-    from sorl import trainer
+    from sorl.trainer import evaluate as run_episodes
 
     if episodes < 1:
         raise ConfigError(f"episodes must be >= 1, got {episodes}")
     if gate and not agent.survival:
         raise ConfigError(f"gate=True needs a survival agent (so-...); {agent.cfg.algo} has none")
-    ev = trainer.evaluate(agent, env, episodes, seed, 0, gate=gate)
+    ev = run_episodes(agent, env, episodes, seed, 0, gate=gate)
     rets = [float(r) for r in ev["returns"]]
     out: dict[str, Any] = {
         "mean_return": float(np.mean(rets)),
@@ -317,7 +316,7 @@ def evaluate(
 
 def load(path: str | Path, env: gym.Env | None = None) -> Agent:
     """An agent restored from a run directory or checkpoint file, ready to ``act``."""
-    payload = checkpoint.load(path)
+    payload = load_checkpoint(path)
     cfg = payload["config"]
     obs_space, act_space = Agent.payload_spaces(payload)
     if env is not None:

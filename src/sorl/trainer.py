@@ -15,7 +15,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from sorl import checkpoint
+import sorl.checkpoint as checkpoint
 from sorl.agent import Agent
 from sorl.config import dump_toml
 from sorl.errors import EnvError, NonFiniteLossError
