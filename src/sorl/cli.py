@@ -74,6 +74,21 @@ def _kv(items: list[str]) -> dict[str, Any]:
     return out
 
 
+def _config_file(path: str) -> dict[str, Any]:
+    """A ``--config`` file's settings, with the grid recipe it may ``include`` beneath them
+    (``include = "../experiments/recipes/torcs-ou-reflect.toml"``: one TORCS recipe for the
+    grids and the main job)."""
+    data = load_toml(path)
+    if "include" not in data:
+        return data
+    from sorl.experiments.grid import GridError, train_config_file
+
+    try:
+        return train_config_file(path, data)
+    except GridError as e:
+        raise ConfigError(f"--config {path}: {e}") from None
+
+
 def _overrides(ns: argparse.Namespace) -> dict[str, Any]:
     """Nested dict of the options actually given on the command line."""
     hints = typing.get_type_hints(TrainConfig)
@@ -110,7 +125,7 @@ def _train(argv: list[str]) -> int:
     from sorl import api, checkpoint
     from sorl.trainer import CKPT
 
-    file = load_toml(ns.config) if ns.config else {}
+    file = _config_file(ns.config) if ns.config else {}
     over = _overrides(ns)
     if ("episodes" in over or "episodes" in file) and "steps" not in over and "steps" not in file:
         # An episode budget alone would otherwise still stop at the default 50,000 steps.

@@ -497,6 +497,31 @@ def _with_includes(path: Path, raw: dict[str, Any], chain: tuple[Path, ...]
     return _deep_merge(base, own), [(p, hashlib.sha256(data).hexdigest()), *more]
 
 
+def recipe_train_settings(path: str | Path, include: str) -> dict[str, Any]:
+    """The learner of the recipe ``include`` (relative to the file ``path`` that names it, as in
+    a grid file) as ``sorl train`` settings: its ``env``, ``env_kwargs`` and ``settings``. Its
+    budget, schedule, targets and presets belong to grids and are left out."""
+    path = Path(path)
+    recipe, _ = _with_includes(path, {"include": include}, (path,))
+    out: dict[str, Any] = copy.deepcopy(recipe.get("settings", {}))
+    for k in ("env", "env_kwargs"):
+        if k in recipe:
+            out[k] = copy.deepcopy(recipe[k])
+    return out
+
+
+def train_config_file(path: str | Path, data: dict[str, Any]) -> dict[str, Any]:
+    """A ``sorl train --config`` file's settings ``data`` with the recipe it ``include``s (if
+    any, :func:`recipe_train_settings`) beneath them, tables merged key by key."""
+    inc = data.get("include")
+    own = {k: v for k, v in data.items() if k != "include"}
+    if inc is None:
+        return own
+    if not isinstance(inc, str):
+        raise GridError(f"{Path(path).name}: include must be a path (a string), got {inc!r}")
+    return _deep_merge(recipe_train_settings(path, inc), own)
+
+
 def _variant(where: str, i: int, v: Any) -> Variant:
     w = f"{where}: variant[{i}]"
     if not isinstance(v, dict):

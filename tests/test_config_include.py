@@ -1,0 +1,42 @@
+"""``sorl train --config`` files may include a grid recipe: one TORCS recipe for the grids and
+the main job."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from sorl.cli import _config_file, main
+from sorl.config import TrainConfig, merge, validate
+from sorl.experiments.grid import load_grid
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_main_job_takes_the_grids_recipe() -> None:
+    cfg = validate(merge(TrainConfig(), _config_file(str(ROOT / "configs/main-torcs.toml"))))
+    # from the recipe (experiments/recipes/torcs.toml and torcs-ou-reflect.toml)
+    assert cfg.env == "sorl/TorcsLaneKeeping-v0"
+    assert cfg.env_kwargs == {"track": "road/g-track-1", "max_episode_steps": 3000,
+                              "reward": "paper-a"}
+    assert cfg.ddpg.noise == "ou" and list(cfg.ddpg.ou_mu) == [0.0, 1.0, -0.2]
+    assert (cfg.survival.gate, cfg.survival.threshold) == ("both", 0.5)
+    # the file's own keys win
+    assert cfg.survival.avoid == "reflect" and cfg.episodes == 300
+    # the same learner as a grid on that recipe (the gate grid's SO-DDPG, seed 0)
+    run = next(r for r in load_grid("gate").runs() if r.seed == 0 and r.config["algo"] ==
+               "so-ddpg")
+    grid_ddpg = validate(merge(TrainConfig(), run.config)).ddpg
+    assert cfg.ddpg == grid_ddpg
+
+
+def test_bad_include_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    f = tmp_path / "c.toml"
+    f.write_text('include = "nowhere.toml"\nalgo = "ddpg"\n')
+    assert main(["train", "--config", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "include 'nowhere.toml'" in err and "not found" in err
+    f.write_text('include = "c.toml"\n')
+    assert main(["train", "--config", str(f)]) == 2
+    assert "include cycle" in capsys.readouterr().err
