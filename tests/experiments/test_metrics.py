@@ -87,3 +87,19 @@ def test_run_metrics_are_json_ready() -> None:
     m = metrics.run_metrics(eps("tts"), [ev(2, 150)], R, 10)
     assert m["converged"] and m["convergence_episode"] == 2
     assert m["episodes"] == 3 and m["max_return"] == 2.0
+
+
+def test_secondary_endpoints() -> None:
+    """First evaluation at R* (survival not required) and the best evaluation returns."""
+    evals = [ev(10, 50), ev(20, 120, survived=0.0), ev(30, 90), ev(40, 150)]
+    assert metrics.first_target_episode(evals, R) == 20  # passed the corner, did not survive
+    assert metrics.convergence(evals, R, 100).episode == 40  # convergence needs both
+    assert metrics.first_target_episode(evals[:1], R) is None
+    assert metrics.best_eval_return(evals) == 150
+    gated = [{**e, "eval_return_gated": e["eval_return"] + 1} for e in evals]
+    gated[3]["sim_failure"] = "no_reply"  # a partial return is not the agent's
+    assert metrics.best_eval_return(gated, "eval_return_gated") == 121
+    assert math.isnan(metrics.best_eval_return([]))
+    m = metrics.run_metrics(eps("tt"), evals, R, 100)
+    assert (m["first_target_episode"], m["best_eval_return"]) == (20, 150)
+    assert math.isnan(m["best_eval_return_gated"])

@@ -6,6 +6,7 @@ definition is written once here and explained in ``docs/metrics.md``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -101,6 +102,23 @@ def final_return(evals: Records, k: int = FINAL_EVALS) -> float:
     return float(np.mean(rets[-k:]))
 
 
+def first_target_episode(evals: Records, target: float) -> int | None:
+    """Training episodes done before the first evaluation whose return reaches ``target``,
+    survival not required (on TORCS: the car got past the corner); None if none did."""
+    for e in evals:
+        r = e.get("eval_return")
+        if r is not None and math.isfinite(float(r)) and float(r) >= target:
+            return int(e["episode"])
+    return None
+
+
+def best_eval_return(evals: Records, key: str = "eval_return") -> float:
+    """The largest evaluation return (``key``: ``eval_return_gated`` for the gated ones); NaN
+    with none."""
+    rets = [float(e[key]) for e in evals if e.get(key) is not None and not e.get("sim_failure")]
+    return max(rets) if rets else float("nan")
+
+
 def terminations(episodes: Records) -> dict[str, int]:
     """Count of each early-termination reason (``info["termination"]``) in training."""
     out: dict[str, int] = {}
@@ -144,4 +162,7 @@ def run_metrics(
         "gate_activations_per_episode": float(ga.mean()) if ga.size else float("nan"),
         "crashes_per_1000": crashes_per_1000(episodes),
         "terminations": terminations(episodes),
+        "first_target_episode": first_target_episode(evals, target),
+        "best_eval_return": best_eval_return(evals),
+        "best_eval_return_gated": best_eval_return(evals, "eval_return_gated"),
     }

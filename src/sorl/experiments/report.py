@@ -22,6 +22,7 @@ from sorl.experiments.tables import (
     fmt,
     generalisation_rows,
     runs_table,
+    secondary_table,
     speed_rows,
     survival_lines,
     variant_table,
@@ -90,6 +91,9 @@ def write_report(results: Path, reps: int | None = None) -> Path:
         for c in g.get("claims", []):
             if c["kind"] == "survival":
                 lines += survival_lines(gname, c, vs, figs, reps)
+        lines += ["Secondary endpoints, described (no verdict): an evaluation at R* with or "
+                  "without surviving (on TORCS: past the corner), and the best evaluation "
+                  "returns.", "", *secondary_table(vs), ""]
         for fig in (fig_curves(gname, vs, figs), fig_convergence(gname, vs, figs)):
             if fig is not None:
                 lines += [f"![{fig.stem}](figures/{fig.name})", ""]

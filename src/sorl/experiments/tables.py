@@ -57,6 +57,34 @@ def variant_table(variants: dict[str, VariantData], reps: int) -> list[str]:
     return rows
 
 
+def secondary_table(variants: dict[str, VariantData]) -> list[str]:
+    """Descriptive endpoints per variant, no verdict (docs/metrics.md): how many runs had an
+    evaluation at R* (survival not required) and the median episodes to the first, the best
+    evaluation return (median over runs, and the best run's), gated for SO variants."""
+    rows = ["| variant | reached R* in an evaluation | episodes to the first, median "
+            "| best evaluation return, median [best run] | best gated evaluation return, median "
+            "[best run] |", "|---|---|---|---|---|"]
+
+    def med_best(xs: list[float]) -> str:
+        xs = [x for x in xs if math.isfinite(x)]
+        return f"{np.median(xs):.0f} [{max(xs):.0f}]" if xs else "—"
+
+    for v in variants.values():
+        done = v.done
+        if not done:
+            rows.append(f"| {v.name} | — | — | — | — |")
+            continue
+        first = [r.m["first_target_episode"] for r in done
+                 if r.m.get("first_target_episode") is not None]
+        gated = (med_best([r.m.get("best_eval_return_gated", math.nan) for r in done])
+                 if v.algo.startswith("so-") else "—")
+        rows.append(f"| {v.name} | {len(first)}/{len(done)} | "
+                    f"{f'{np.median(first):.0f}' if first else '—'} | "
+                    f"{med_best([r.m.get('best_eval_return', math.nan) for r in done])} | "
+                    f"{gated} |")
+    return rows
+
+
 def survival_lines(gname: str, c: dict[str, Any], variants: dict[str, VariantData],
                    figs: Path, reps: int) -> list[str]:
     """The Kaplan-Meier figure and the table of a survival claim."""
