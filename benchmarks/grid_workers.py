@@ -92,14 +92,17 @@ class ConfigLoop:
             self.env = self._make_env(self.cfg.env, **self.cfg.env_kwargs)
 
     def step(self) -> None:
+        import numpy as np
+
         agent, env = self.agent, self.env
         if self.obs is None:
             self.obs, _ = env.reset(seed=self.cfg.seed + self.episodes)
             agent.begin_episode()
         a, _ = agent.explore(self.obs)
         nxt, r, te, tr, info = env.step(agent.to_env(a))
+        nxt = np.asarray(nxt, np.float32)
         agent.observe(self.obs, a, float(r), nxt, te, tr)
-        agent.train_step()
+        agent.train_step(None if te or tr else nxt)  # as the trainer: the fused step
         self.obs = nxt
         if te or tr:
             agent.end_episode(te, tr, info)

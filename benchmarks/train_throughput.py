@@ -45,7 +45,7 @@ print(json.dumps({"steps_per_s": steps / dt, "torch": torch.__version__}))
 class SorlLoop:
     """One agent and its environment, stepped as the trainer does (act, step, observe, update)."""
 
-    def __init__(self, algo: str, warm: int):
+    def __init__(self, algo: str, warm: int, fused: bool = True):
         import gymnasium as gym
 
         import sorl
@@ -56,17 +56,20 @@ class SorlLoop:
         self.agent.begin_episode()
         self.seconds = 0.0
         self.steps = 0
+        self.fused = fused  # the trainer's step: the next action in the update's call
 
     def run(self, n: int, timed: bool = True) -> None:
         import jax
+        import numpy as np
 
-        agent, env, obs = self.agent, self.env, self.obs
+        agent, env, obs = self.agent, self.env, np.asarray(self.obs, np.float32)
         t = time.perf_counter()
         for _ in range(n):
             a, _ = agent.explore(obs)
             nxt, r, te, tr, _ = env.step(agent.to_env(a))
             agent.observe(obs, a, float(r), nxt, te, tr)
-            agent.train_step()
+            nxt = np.asarray(nxt, np.float32)
+            agent.train_step(nxt if self.fused and not (te or tr) else None)
             obs = nxt
             if te or tr:
                 agent.end_episode(te, tr, {})
@@ -87,6 +90,8 @@ class SorlLoop:
 def sorl_rates(steps: int, warm: int, rounds: int = 6) -> dict[str, dict[str, float]]:
     """DDPG and SO-DDPG steps/s, measured in alternating rounds so machine load affects both."""
     loops = {algo: SorlLoop(algo, warm) for algo in ("ddpg", "so-ddpg")}
+    # the two calls a step made before the fused step (issue 10), for the ratio
+    loops["ddpg-unfused"] = SorlLoop("ddpg", warm, fused=False)
     for lp in loops.values():
         lp.run(warm + 300, timed=False)  # warm-up, first terminations, every compilation
     for _ in range(rounds):
@@ -140,6 +145,9 @@ def main() -> None:
         res["sb3_ddpg"] = None
         last = (proc.stderr.strip().splitlines() or ["?"])[-1]
         print(f"SB3 baseline skipped ({last}); install with pip install -e .[bench]")
+    res["fused_over_unfused"] = (res["sorl_ddpg-unfused"]["steps_per_s"]
+                                 / res["sorl_ddpg"]["steps_per_s"])
+    print(f"DDPG time per step, fused step / two calls: {res['fused_over_unfused']:.3f}x")
     # wall time per step of SO-DDPG over DDPG's (issue 10's bar: at most 1.05)
     res["so_over_ddpg"] = res["sorl_ddpg"]["steps_per_s"] / res["sorl_so-ddpg"]["steps_per_s"]
     print(f"SO-DDPG time per step / DDPG's: {res['so_over_ddpg']:.2f}x")

@@ -38,6 +38,12 @@ def check_spaces(obs_space: gym.Space, act_space: gym.Space) -> tuple[int, int]:
     return int(obs_space.shape[0]), int(act_space.shape[0])
 
 
+def _as_obs(obs: np.ndarray) -> np.ndarray:
+    """``obs`` as float32, the same object when it already is."""
+    return obs if isinstance(obs, np.ndarray) and obs.dtype == np.float32 else np.asarray(
+        obs, np.float32)
+
+
 class Agent:
     """A base agent (DDPG, TD3 or SAC) acting in the environment's own action units.
 
@@ -98,12 +104,25 @@ class Agent:
             state, m = algo.update(state, batch, k)
             return state, m, key
 
+        def update_explore_fn(
+            state: Any, batch: dict, key: jax.Array, obs: jax.Array, noise: jax.Array,
+            pull: jax.Array, rand_a: jax.Array, use_rand: jax.Array,
+        ) -> tuple[Any, dict, jax.Array, jax.Array]:
+            """An update, then the next step's exploring action from the updated actor: the two
+            calls of a step as one program."""
+            state, m, key = update_fn(state, batch, key)
+            packed, key = explore_fn(state.actor, obs, noise, pull, rand_a, use_rand, key)
+            return state, m, key, packed
+
         self.explore_fn = explore_fn
         self.update_fn = update_fn
         self._explore = jax.jit(explore_fn)
         # the old training state is dead after an update: let XLA reuse its buffers
         self._update = jax.jit(update_fn, donate_argnums=(0,))
+        self._update_explore = jax.jit(update_explore_fn, donate_argnums=(0,))
         self._policy = jax.jit(lambda s, o: algo.policy(s, o[None])[0])
+        # (observation, packed result) of the next explore, computed with the last update
+        self._prefetched: tuple[np.ndarray, Any] | None = None
 
     def _make_noise(self) -> OrnsteinUhlenbeck | Gaussian | None:
         c = self.cfg.algo_config
@@ -183,18 +202,32 @@ class Agent:
             return 1.0
         return max(0.0, 1.0 - self.steps / decay)
 
+    def _take_prefetched(self, obs: np.ndarray) -> Any:
+        """The packed exploring action :meth:`train_step` computed for ``obs``, or None."""
+        pre, self._prefetched = self._prefetched, None
+        if pre is not None and pre[0] is obs:
+            return pre[1]
+        if pre is not None:
+            raise RuntimeError(
+                "explore() got another observation than the next_obs given to train_step(); "
+                "pass train_step(next_obs) only the observation the next explore() acts on"
+            )
+        return None
+
     def _explore_norm(self, obs: np.ndarray, allow_random: bool = True) -> np.ndarray:
-        noise, pull, rand_a, warm = self._explore_inputs(allow_random)
-        packed, self.key = self._explore(
-            self.state.actor, obs, noise, pull, rand_a, warm, self.key
-        )
+        packed = self._take_prefetched(obs) if allow_random else None
+        if packed is None:
+            noise, pull, rand_a, warm = self._explore_inputs(allow_random)
+            packed, self.key = self._explore(
+                self.state.actor, obs, noise, pull, rand_a, warm, self.key
+            )
         v = np.asarray(packed)
         self._raw = v[self.act_dim :]
         return v[: self.act_dim]
 
     def explore(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
         """Exploring action (normalised) to execute, and per-step gate facts (none here)."""
-        return self._explore_norm(np.asarray(obs, np.float32)), {}
+        return self._explore_norm(_as_obs(obs)), {}
 
     def observe(
         self,
@@ -220,15 +253,31 @@ class Agent:
     def _sample(self) -> dict[str, np.ndarray]:
         return self.replay.gather(self.replay.sample_indices(self.rng, self.algo.batch_size))
 
-    def train_step(self) -> None:
-        """``updates_per_step`` gradient updates, once warm-up is over."""
+    def train_step(self, next_obs: np.ndarray | None = None) -> None:
+        """``updates_per_step`` gradient updates, once warm-up is over.
+
+        ``next_obs``: the observation the next :meth:`explore` acts on, when the episode goes
+        on. Its action is then computed in the same compiled call as the (last) update: one
+        dispatch a step instead of two, the same random draws in the same order, the same
+        numbers (tests/test_fused_step.py)."""
         if not self.ready():
             return
-        for _ in range(self.cfg.updates_per_step):
-            self.state, self.metrics, self.key = self._update(self.state, self._sample(), self.key)
+        n = self.cfg.updates_per_step
+        for i in range(n):
+            batch = self._sample()
+            if next_obs is not None and i == n - 1:
+                obs = _as_obs(next_obs)
+                noise, pull, rand_a, warm = self._explore_inputs()
+                self.state, self.metrics, self.key, packed = self._update_explore(
+                    self.state, batch, self.key, obs, noise, pull, rand_a, warm
+                )
+                self._prefetched = (next_obs, packed)
+            else:
+                self.state, self.metrics, self.key = self._update(self.state, batch, self.key)
             self.updates += 1
 
     def begin_episode(self) -> None:
+        self._prefetched = None
         if self.noise is not None:
             self.noise.reset()
 

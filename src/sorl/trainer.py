@@ -352,14 +352,16 @@ def _episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress,
                 trace.add(float(r), g, info)
             next_obs = _check_obs(next_obs, f"at step {prog.step}")
             agent.observe(obs, a, float(r), next_obs, bool(term), bool(trunc))
-            agent.train_step()
+            last = term or trunc or (cfg.steps and prog.step + 1 >= cfg.steps)
+            # the next action in the update's call when there is a next step
+            agent.train_step(None if last else next_obs)
             ret += float(r)
             n += 1
             prog.step += 1
             obs = next_obs
             if tick is not None and not prog.step & 255:
                 tick(prog)  # a status line is due even within a long episode
-            if term or trunc or (cfg.steps and prog.step >= cfg.steps):
+            if last:
                 break
     except KeyboardInterrupt:
         agent.end_episode(False, False, {"sim_failure": "interrupted"})

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sorl.agent import Agent
+from sorl.agent import Agent, _as_obs
 from sorl.config import TrainConfig
 from sorl.errors import CheckpointError
 from sorl.replay import LabelledBuffer
@@ -142,9 +142,30 @@ class SurvivalAgent(Agent):
             ds, dl = dupdate(ds, dbatch)
             return state, m, key, ds, dl
 
+        def so_update_explore(
+            state: Any, batch: dict, key: jax.Array, ds: Any, dbatch: dict, *explore_args: Any
+        ) -> tuple[Any, ...]:
+            """Both updates, then the next step's exploring action and ratings from the updated
+            networks: the two calls of a step as one program."""
+            state, m, key, ds, dl = so_update(state, batch, key, ds, dbatch)
+            packed, key, dkey = so_explore(state.actor, ds.params, *explore_args[:-1], key,
+                                           explore_args[-1])
+            return state, m, key, ds, dl, packed, dkey
+
+        def update_so_explore(
+            state: Any, batch: dict, key: jax.Array, dparams: Any, *explore_args: Any
+        ) -> tuple[Any, ...]:
+            """The base update (no labels for D yet), then the next step's exploring action."""
+            state, m, key = update_fn(state, batch, key)
+            packed, key, dkey = so_explore(state.actor, dparams, *explore_args[:-1], key,
+                                           explore_args[-1])
+            return state, m, key, packed, dkey
+
         self._so_explore = jax.jit(so_explore)
         self._so_policy = jax.jit(so_policy)
         self._so_update = jax.jit(so_update, donate_argnums=(0, 3))
+        self._so_update_explore = jax.jit(so_update_explore, donate_argnums=(0, 3))
+        self._update_so_explore = jax.jit(update_so_explore, donate_argnums=(0,))
         self._d_update = jax.jit(dupdate, donate_argnums=(0,))
         self._predict = jax.jit(predict)
 
@@ -166,14 +187,20 @@ class SurvivalAgent(Agent):
         gate.remember(obs, a)
         return (self.avoid_fn(a, raw, a_min) if fired else a), a, fired, d
 
-    def explore(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
-        obs = np.asarray(obs, np.float32)
+    def _explore_args(self, obs: np.ndarray) -> tuple[Any, ...]:
+        """so_explore's inputs after the networks' parameters and before the keys."""
         noise, pull, rand_a, warm = self._explore_inputs()
         po, pa = self.gate.previous()
-        packed, self.key, self.dkey = self._so_explore(
-            self.state.actor, self.dstate.params, obs, po, pa, noise, pull, rand_a, warm,
-            self.key, self.dkey,
-        )
+        return obs, po, pa, noise, pull, rand_a, warm
+
+    def explore(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+        obs = _as_obs(obs)
+        packed = self._take_prefetched(obs)
+        if packed is None:
+            packed, self.key, self.dkey = self._so_explore(
+                self.state.actor, self.dstate.params, *self._explore_args(obs), self.key,
+                self.dkey,
+            )
         v = np.asarray(packed)  # the step's one device-to-host copy
         self._raw = v[self.act_dim : 2 * self.act_dim]
         executed, self._proposed, fired, d = self._through_gate(v, obs, self.gate)
@@ -231,12 +258,19 @@ class SurvivalAgent(Agent):
         idx = self.drng.integers(0, self.labelled.size, self.cfg.survival.batch_size)
         return self.labelled.gather(idx)
 
-    def train_step(self) -> None:
+    def train_step(self, next_obs: np.ndarray | None = None) -> None:
+        """The base update(s) with D's, as :meth:`Agent.train_step`; ``next_obs`` fuses the next
+        step's exploring action into the call when that call is the step's only one
+        (``updates_per_step`` and ``survival.updates_per_step`` 1, the defaults)."""
         d_ready = self.labelled.size > 0
         if not self.ready():
             if d_ready:
                 for _ in range(self.cfg.survival.updates_per_step):
                     self.dstate, self._dloss = self._d_update(self.dstate, self._dbatch())
+            return
+        single = self.cfg.updates_per_step == 1 and self.cfg.survival.updates_per_step == 1
+        if next_obs is not None and single:
+            self._fused_step(next_obs, d_ready)
             return
         for _ in range(self.cfg.updates_per_step):
             batch = self._sample()
@@ -250,6 +284,24 @@ class SurvivalAgent(Agent):
         for _ in range(self.cfg.survival.updates_per_step - 1):
             if d_ready:
                 self.dstate, self._dloss = self._d_update(self.dstate, self._dbatch())
+
+    def _fused_step(self, next_obs: np.ndarray, d_ready: bool) -> None:
+        # the draws in the order of the unfused step: replay indices, D's batch, then the
+        # next step's noise
+        batch = self._sample()
+        obs = _as_obs(next_obs)
+        if d_ready:
+            dbatch = self._dbatch()
+            args = self._explore_args(obs)
+            (self.state, self.metrics, self.key, self.dstate, self._dloss, packed,
+             self.dkey) = self._so_update_explore(self.state, batch, self.key, self.dstate,
+                                                  dbatch, *args, self.dkey)
+        else:
+            args = self._explore_args(obs)
+            self.state, self.metrics, self.key, packed, self.dkey = self._update_so_explore(
+                self.state, batch, self.key, self.dstate.params, *args, self.dkey)
+        self._prefetched = (next_obs, packed)
+        self.updates += 1
 
     def begin_episode(self) -> None:
         super().begin_episode()

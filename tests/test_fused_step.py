@@ -1,0 +1,68 @@
+"""The fused step (``train_step(next_obs)``: the update and the next exploring action in one
+compiled call) computes what the two calls compute: the same actions, bit for bit."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import jax
+import numpy as np
+import pytest
+
+import sorl
+
+SMALL = {"ddpg": "ddpg", "td3": "td3", "sac": "sac"}  # the config section of each
+
+
+def _run(algo: str, fused: bool, steps: int = 400) -> tuple[list[np.ndarray], object]:
+    env = gym.make("InvertedPendulum-v5")
+    base = algo.removeprefix("so-")
+    kw = {SMALL[base]: {"actor_hidden": [32, 32], "critic_hidden": [32, 32], "batch_size": 16}}
+    agent = sorl.make_agent(algo, env, seed=3, warmup_steps=50, **kw)
+    obs, _ = env.reset(seed=3)
+    agent.begin_episode()
+    actions = []
+    for _ in range(steps):
+        obs = np.asarray(obs, np.float32)
+        a, _g = agent.explore(obs)
+        actions.append(a.copy())
+        nxt, r, te, tr, _ = env.step(agent.to_env(a))
+        nxt = np.asarray(nxt, np.float32)
+        agent.observe(obs, a, float(r), nxt, te, tr)
+        agent.train_step(nxt if fused and not (te or tr) else None)
+        obs = nxt
+        if te or tr:
+            agent.end_episode(te, tr, {})
+            agent.begin_episode()
+            obs, _ = env.reset()
+    env.close()
+    return actions, agent
+
+
+@pytest.mark.parametrize("algo", ["ddpg", "td3", "sac", "so-ddpg", "so-td3", "so-sac"])
+def test_fused_step_is_the_same_computation(algo: str) -> None:
+    a_sep, ag_sep = _run(algo, fused=False)
+    a_fus, ag_fus = _run(algo, fused=True)
+    assert ag_fus.updates == ag_sep.updates > 300
+    np.testing.assert_array_equal(np.stack(a_fus), np.stack(a_sep))
+    for x, y in zip(jax.tree.leaves(ag_fus.state), jax.tree.leaves(ag_sep.state), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    if algo.startswith("so-"):
+        assert ag_fus.labelled.size > 0  # D trained in the fused calls too
+        for x, y in zip(jax.tree.leaves(ag_fus.dstate), jax.tree.leaves(ag_sep.dstate),
+                        strict=True):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_prefetch_for_another_observation_is_refused() -> None:
+    env = gym.make("InvertedPendulum-v5")
+    agent = sorl.make_agent("ddpg", env, seed=0, warmup_steps=0, ddpg={"batch_size": 4})
+    obs, _ = env.reset(seed=0)
+    obs = np.asarray(obs, np.float32)
+    for _ in range(5):
+        a, _ = agent.explore(obs)
+        agent.observe(obs, a, 1.0, obs, False, False)
+    nxt = obs + 1
+    agent.train_step(nxt)
+    with pytest.raises(RuntimeError, match="another observation"):
+        agent.explore(obs + 2)
+    env.close()
