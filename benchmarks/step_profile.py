@@ -4,7 +4,9 @@ InvertedPendulum, its wall time split by what the step does.
 The split is exclusive time (a part's own, less the parts inside it) of the trainer's and the
 env's own methods, timed in place. The device work of the update is made synchronous where it
 is dispatched, so that it is charged to the update and not to the next call that waits for it.
-D's forward and its update run fused with the base learner's (one dispatch each per step):
+The trainer computes the next step's action in the update's own call (``train_step(next_obs)``),
+so the device work of acting is charged to the update, except at an episode's first step.
+D's forward and its update run fused with the base learner's (one dispatch per step):
 their share is measured beside them, as the fused call's time less the base call's on the same
 inputs, in the same process.
 
