@@ -117,13 +117,16 @@ def test_ctrl_c_hint_runs_as_printed(tmp_path: Path):
     if not exe.exists():
         pytest.skip("no sorl entry point next to this Python")
     rd = tmp_path / "run"
-    argv = [str(exe), "train", "--algo", "ddpg", "--steps", "3000", "--warmup-steps", "200",
+    argv = [str(exe), "train", "--algo", "ddpg", "--steps", "6000", "--warmup-steps", "200",
             "--eval-every", "5", "--ddpg.actor-hidden", "32", "32", "--ddpg.critic-hidden",
             "32", "32", "--log-every-s", "1", "--run-dir", str(rd)]  # fmt: skip
     p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     assert p.stdout is not None and p.stderr is not None
+    # Ctrl-C at the first status line (about 1 s in): well before the end of a run that now
+    # takes several seconds (waiting for a line with an evaluation lost the race to the run's
+    # end on a fast machine with compiled code cached)
     for line in p.stdout:
-        if line.startswith("sorl: step ") and "eval" in line:
+        if line.startswith("sorl: step "):
             p.send_signal(signal.SIGINT)
             break
     p.stdout.read()
@@ -134,5 +137,5 @@ def test_ctrl_c_hint_runs_as_printed(tmp_path: Path):
                        cwd=os.getcwd())
     assert r.returncode == 0, (hint, r.stderr)
     summary = json.loads((rd / "summary.json").read_text())
-    assert summary["stop_reason"] == "budget" and summary["steps"] == 3000, shlex.quote(hint)
+    assert summary["stop_reason"] == "budget" and summary["steps"] == 6000, shlex.quote(hint)
     assert summary["last_eval"] is not None

@@ -77,6 +77,11 @@ def test_same_intervals_as_rliable() -> None:
 
     x = np.array([300.0, 450, 700, 1200, 2000])
     y = np.array([900.0, 1400, 2000, 2000, 2000])
+    # rliable's bootstrap (through arch) also draws from NumPy's global generator, whatever its
+    # random_state: seed that too, or its interval depends on the tests that ran before (a CI
+    # run gave an upper bound of 1566.7 where a fresh process gives 1733.3)
+    saved = np.random.get_state()
+    np.random.seed(0)
     _, ci = library.get_interval_estimates(
         {"x": x[:, None]}, lambda s: np.array([metrics.aggregate_iqm(s)]), reps=5000,
         random_state=np.random.RandomState(0))
@@ -89,6 +94,7 @@ def test_same_intervals_as_rliable() -> None:
         {"p": (-x[:, None], -y[:, None])},
         lambda a, b: np.array([metrics.probability_of_improvement(a, b)]), reps=5000,
         random_state=np.random.RandomState(0))
+    np.random.set_state(saved)
     pi = stats.probability_of_improvement(x, y, lower_is_better=True, reps=5000)
     assert pi.point == pytest.approx(metrics.probability_of_improvement(-x[:, None],
                                                                         -y[:, None]))
