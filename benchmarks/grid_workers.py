@@ -296,7 +296,7 @@ def main() -> None:
     print(f"TORCS ({ns.variant}, confirm grid) / InvertedPendulum, same learner, one pinned worker "
           f"on core(s) {','.join(map(str, slots[0]))}: {t['torcs_over_pendulum']:.3f} "
           f"({t['one_torcs_steps_per_s']:.1f} / {t['pendulum_steps_per_s']:.1f} steps/s); "
-          f"simulator on core(s) {','.join(map(str, t['simulator_cores']))}")
+          "each simulator on its worker's core(s) (checked)")
     if t["two_over_one_torcs"] is None:
         print("two pinned TORCS workers: skipped (one core; needs two): two_over_one_torcs null")
     else:
