@@ -65,3 +65,24 @@ def test_report_survival_claim(tmp_path: Path) -> None:
     p = res / "figures" / "mini-km-claim1.png"
     assert p.exists() and p.stat().st_size > 5000 and "figures/mini-km-claim1.png" in text
     assert not re.search(r"\bnan\b|\binf\b", text, re.IGNORECASE)
+
+
+def test_interim_look_has_no_verdict(tmp_path: Path) -> None:
+    """Before every planned run is complete a survival claim is inconclusive, however the runs
+    so far look: a pre-registered test is read once, on the planned sample."""
+    g = load_grid(str(_grid(tmp_path, 'kind = "survival"\npairs = [["so-ddpg", "ddpg"]]')),
+                  "quick", seeds=5)
+    res = tmp_path / "res"
+    m = prepare_results(res, [g], "quick")
+    res.mkdir()
+    write_manifest(res, m)
+    for r in g.runs():  # as above, but seed 4 of DDPG never ran
+        so = r.variant == "so-ddpg"
+        if so or r.seed < 4:
+            _write_run(res / "runs" / r.run_id, 2 if so and r.seed < 4 else None, 6, so, r.seed)
+    assert main(["report", str(res), "--reps", "200"]) == 0
+    text = (res / "report.md").read_text()
+    assert "**inconclusive** — the grid is not complete (runs done: ddpg 4/5)" in text
+    assert "**Interim look** (runs done: so-ddpg 5/5, ddpg 4/5)" in text
+    row = next(line for line in text.splitlines() if line.startswith("| so-ddpg vs ddpg |"))
+    assert row.rstrip().endswith("| — (interim) |") and "**supported**" not in row

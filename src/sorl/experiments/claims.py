@@ -36,7 +36,17 @@ def claim_verdicts(claims: list[dict[str, Any]], variants: dict[str, VariantData
                     details.append(f"{a} vs {b}, final return: P({a} > {b}) = {pf.fmt(2)}")
             v = parts[0] if len(parts) == 1 else stats.all_of(parts, "every reward")
         elif c["kind"] == "survival":
-            v = survival_verdict(survival_comparisons(c, variants))
+            short = [f"{n} {len(variants[n].done)}/{len(variants[n].runs)}"
+                     for n in dict.fromkeys(claim_variants(c))
+                     if len(variants[n].done) < len(variants[n].runs)]
+            if short:
+                # a pre-registered test is read once, on the planned sample: an interim look
+                # is described, never given a verdict
+                v = stats.Verdict(stats.INCONCLUSIVE, "the grid is not complete (runs done: "
+                                  f"{', '.join(short)}); the verdict waits for every planned "
+                                  "run")
+            else:
+                v = survival_verdict(survival_comparisons(c, variants))
         else:
             shapes = {n: variants[n].conv() for n in c["variants"]}
             b = variants[c["baseline"]]

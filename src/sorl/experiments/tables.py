@@ -93,7 +93,12 @@ def survival_lines(gname: str, c: dict[str, Any], variants: dict[str, VariantDat
     cs = survival_comparisons(c, variants)
     horizon = max(variants[n].budget for p in c["pairs"] for n in p)
     corr = str(c.get("correction", "holm"))
-    lines = [f"Claim {c['id']} ({c['text']}): episodes to convergence censored at H = "
+    names = list(dict.fromkeys(claim_variants(c)))
+    interim = any(len(variants[n].done) < len(variants[n].runs) for n in names)
+    done = ", ".join(f"{n} {len(variants[n].done)}/{len(variants[n].runs)}" for n in names)
+    lines = [f"**Interim look** (runs done: {done}): the table describes the runs so far; "
+             "the verdict waits for every planned run.", ""] if interim else []
+    lines += [f"Claim {c['id']} ({c['text']}): episodes to convergence censored at H = "
              f"{horizon}; rule fixed in the grid file: supported when the one-sided log-rank p"
              + (" (Holm-adjusted over the comparisons)" if corr == "holm" else "")
              + f" < {c.get('alpha', 0.05)}.", "",
@@ -117,7 +122,8 @@ def survival_lines(gname: str, c: dict[str, Any], variants: dict[str, VariantDat
             f"| {x.arm} vs {x.baseline} | {x.n[0]} / {x.n[1]} | {x.converged[0]} / "
             f"{x.converged[1]} | {med(x.median[0])} / {med(x.median[1])} | {x.rmst[0]:.0f} / "
             f"{x.rmst[1]:.0f} | {x.rmst_diff.fmt(0)} | {fmt(x.z, 2)} | {p_value(x.p_logrank)} | "
-            f"{p_value(x.p_fisher)} | {p_value(x.p_holm)} | {pi} | **{x.verdict}** |")
+            f"{p_value(x.p_fisher)} | {p_value(x.p_holm)} | {pi} | "
+            f"{'— (interim)' if interim else f'**{x.verdict}**'} |")
     lines.append("")
     p = fig_km(gname, c, variants, figs)
     if p is not None:
