@@ -120,7 +120,10 @@ def test_ctrl_c_hint_runs_as_printed(tmp_path: Path):
     argv = [str(exe), "train", "--algo", "ddpg", "--steps", "6000", "--warmup-steps", "200",
             "--eval-every", "5", "--ddpg.actor-hidden", "32", "32", "--ddpg.critic-hidden",
             "32", "32", "--log-every-s", "1", "--run-dir", str(rd)]  # fmt: skip
-    p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # Ctrl-C as a terminal sends it: a suite started in the background (nohup ... &) ignores
+    # SIGINT, and its children inherit that, so the run would never see the signal
+    p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     assert p.stdout is not None and p.stderr is not None
     # Ctrl-C at the first status line (about 1 s in): well before the end of a run that now
     # takes several seconds (waiting for a line with an evaluation lost the race to the run's
