@@ -121,9 +121,13 @@ def test_ctrl_c_hint_runs_as_printed(tmp_path: Path):
             "--eval-every", "5", "--ddpg.actor-hidden", "32", "32", "--ddpg.critic-hidden",
             "32", "32", "--log-every-s", "1", "--run-dir", str(rd)]  # fmt: skip
     # Ctrl-C as a terminal sends it: a suite started in the background (nohup ... &) ignores
-    # SIGINT, and its children inherit that, so the run would never see the signal
-    p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    # SIGINT, and its children inherit that, so the run would never see the signal. A shim
+    # restores the default action and execs the run (SIG_DFL survives exec; a preexec_fn would
+    # run Python in a fork of this multithreaded process)
+    shim = ("import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_DFL); "
+            "os.execv(sys.argv[1], sys.argv[1:])")
+    p = subprocess.Popen([sys.executable, "-c", shim, *argv], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
     assert p.stdout is not None and p.stderr is not None
     # Ctrl-C at the first status line (about 1 s in): well before the end of a run that now
     # takes several seconds (waiting for a line with an evaluation lost the race to the run's
