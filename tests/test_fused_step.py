@@ -65,4 +65,8 @@ def test_prefetch_for_another_observation_is_refused() -> None:
     agent.train_step(nxt)
     with pytest.raises(RuntimeError, match="another observation"):
         agent.explore(obs + 2)
+    agent.train_step((nxt + 1).astype(np.float64))  # the same values in another dtype
+    assert agent._prefetched is not None
+    agent.explore(nxt + 1)  # used, not refused
+    assert agent._prefetched is None
     env.close()

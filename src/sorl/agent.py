@@ -205,7 +205,8 @@ class Agent:
     def _take_prefetched(self, obs: np.ndarray) -> Any:
         """The packed exploring action :meth:`train_step` computed for ``obs``, or None."""
         pre, self._prefetched = self._prefetched, None
-        if pre is not None and pre[0] is obs:
+        # equal values are the same inputs (a float64 next_obs is converted twice)
+        if pre is not None and (pre[0] is obs or np.array_equal(pre[0], obs)):
             return pre[1]
         if pre is not None:
             raise RuntimeError(
@@ -271,7 +272,7 @@ class Agent:
                 self.state, self.metrics, self.key, packed = self._update_explore(
                     self.state, batch, self.key, obs, noise, pull, rand_a, warm
                 )
-                self._prefetched = (next_obs, packed)
+                self._prefetched = (obs, packed)
             else:
                 self.state, self.metrics, self.key = self._update(self.state, batch, self.key)
             self.updates += 1

@@ -143,22 +143,22 @@ class SurvivalAgent(Agent):
             return state, m, key, ds, dl
 
         def so_update_explore(
-            state: Any, batch: dict, key: jax.Array, ds: Any, dbatch: dict, *explore_args: Any
+            state: Any, batch: dict, key: jax.Array, ds: Any, dbatch: dict,
+            explore_args: tuple, dkey: jax.Array,
         ) -> tuple[Any, ...]:
             """Both updates, then the next step's exploring action and ratings from the updated
             networks: the two calls of a step as one program."""
             state, m, key, ds, dl = so_update(state, batch, key, ds, dbatch)
-            packed, key, dkey = so_explore(state.actor, ds.params, *explore_args[:-1], key,
-                                           explore_args[-1])
+            packed, key, dkey = so_explore(state.actor, ds.params, *explore_args, key, dkey)
             return state, m, key, ds, dl, packed, dkey
 
         def update_so_explore(
-            state: Any, batch: dict, key: jax.Array, dparams: Any, *explore_args: Any
+            state: Any, batch: dict, key: jax.Array, dparams: Any, explore_args: tuple,
+            dkey: jax.Array,
         ) -> tuple[Any, ...]:
             """The base update (no labels for D yet), then the next step's exploring action."""
             state, m, key = update_fn(state, batch, key)
-            packed, key, dkey = so_explore(state.actor, dparams, *explore_args[:-1], key,
-                                           explore_args[-1])
+            packed, key, dkey = so_explore(state.actor, dparams, *explore_args, key, dkey)
             return state, m, key, packed, dkey
 
         self._so_explore = jax.jit(so_explore)
@@ -286,21 +286,19 @@ class SurvivalAgent(Agent):
                 self.dstate, self._dloss = self._d_update(self.dstate, self._dbatch())
 
     def _fused_step(self, next_obs: np.ndarray, d_ready: bool) -> None:
-        # the draws in the order of the unfused step: replay indices, D's batch, then the
-        # next step's noise
+        # the base generator's draws in the unfused step's order: replay indices, then the next
+        # step's noise (D's batch comes from its own generator)
         batch = self._sample()
         obs = _as_obs(next_obs)
+        args = self._explore_args(obs)
         if d_ready:
-            dbatch = self._dbatch()
-            args = self._explore_args(obs)
             (self.state, self.metrics, self.key, self.dstate, self._dloss, packed,
              self.dkey) = self._so_update_explore(self.state, batch, self.key, self.dstate,
-                                                  dbatch, *args, self.dkey)
+                                                  self._dbatch(), args, self.dkey)
         else:
-            args = self._explore_args(obs)
             self.state, self.metrics, self.key, packed, self.dkey = self._update_so_explore(
-                self.state, batch, self.key, self.dstate.params, *args, self.dkey)
-        self._prefetched = (next_obs, packed)
+                self.state, batch, self.key, self.dstate.params, args, self.dkey)
+        self._prefetched = (obs, packed)
         self.updates += 1
 
     def begin_episode(self) -> None:
