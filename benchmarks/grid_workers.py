@@ -17,8 +17,12 @@ simulator runs on its worker's cores. Two parts, in one invocation:
    workers together (each on its own cores) over twice one alone. The pendulum twin differs from
    the TORCS learner only in its noise: its single action dimension does not fit the lineage
    noise's per-dimension (theta, mu, sigma) of [steer, accel, brake], so it explores with
-   Gaussian noise (std 0.2; ``_common.pendulum_twin``). The measures alternate in rounds of
-   ``--seconds`` each (one TORCS worker, the pendulum worker, two TORCS workers; the order
+   Gaussian noise (std 0.2; ``_common.pendulum_twin``).
+   ``torcs_over_pendulum_same_shapes``: the same against the pendulum seen through TORCS's 29
+   observations and 3 actions (zeros beside its 4; ``_common.PaddedPendulum``), so that the
+   learner, its lineage noise included, is the TORCS learner exactly: what is left of the gap is
+   the environment's, not the larger input layer's. The measures alternate in rounds of
+   ``--seconds`` each (one TORCS worker, each pendulum worker, two TORCS workers; the order
    rotates) so that load drifts affect them all. Every worker first trains ``--warm`` steps
    untimed (compilation, a filled batch, the first episode ends); each timed window starts a
    fresh episode and ends the current one.
@@ -180,7 +184,8 @@ def torcs_rounds(slots: list[list[int]], warm: int, seconds: float, rounds: int,
     two pinned TORCS workers together, alternating in ``rounds`` windows of ``seconds``."""
     torcs = confirm_config(variant)
     ctx = mp.get_context("spawn")
-    specs = {"torcs": (torcs, slots[0]), "pendulum": (pendulum_twin(torcs), slots[0])}
+    specs = {"torcs": (torcs, slots[0]), "pendulum": (pendulum_twin(torcs), slots[0]),
+             "pendulum_same": (pendulum_twin(torcs, same_shapes=True), slots[0])}
     if len(slots) > 1:
         specs["torcs_b"] = (torcs, slots[1])
     kids: dict[str, tuple[Any, Any, Any]] = {}
@@ -195,7 +200,8 @@ def torcs_rounds(slots: list[list[int]], warm: int, seconds: float, rounds: int,
         if i["cpus"] != sorted(cpus) or i["sim_cpus"] not in (None, i["cpus"]):
             raise SystemExit(f"{name}: worker on cores {i['cpus']}, its simulator on "
                              f"{i['sim_cpus']}: expected both on {sorted(cpus)}")
-    windows = [("one", ["torcs"]), ("pendulum", ["pendulum"])]
+    windows = [("one", ["torcs"]), ("pendulum", ["pendulum"]),
+               ("pendulum_same", ["pendulum_same"])]
     if "torcs_b" in kids:
         windows.append(("two", ["torcs", "torcs_b"]))
     tally: dict[tuple[str, str], list[float]] = {}
@@ -225,13 +231,16 @@ def torcs_rounds(slots: list[list[int]], warm: int, seconds: float, rounds: int,
             p.join(timeout=60)
     rate = {key: s / t for key, (s, t) in tally.items()}
     one, pend = rate[("one", "torcs")], rate[("pendulum", "pendulum")]
+    same = rate[("pendulum_same", "pendulum_same")]
     two = [rate[("two", n)] for n in ("torcs", "torcs_b")] if "torcs_b" in kids else None
     bad = [(n, list(c)) for n, c in sims if list(c) != sorted(specs[n][1])]
     if bad:
         raise SystemExit(f"a simulator ran outside its worker's cores: {bad}")
     return {"variant": variant, "slots": slots, "warm_steps": warm, "seconds": seconds,
             "rounds": rounds, "one_torcs_steps_per_s": one, "pendulum_steps_per_s": pend,
+            "pendulum_same_shapes_steps_per_s": same,
             "two_torcs_steps_per_s": two, "torcs_over_pendulum": one / pend,
+            "torcs_over_pendulum_same_shapes": one / same,
             "two_over_one_torcs": sum(two) / (2 * one) if two else None,
             "simulator_cores": sorted({c for _n, cs in sims for c in cs})}
 
@@ -293,10 +302,15 @@ def main() -> None:
     res["torcs"] = t
     res["torcs_over_pendulum"] = t["torcs_over_pendulum"]
     res["two_over_one_torcs"] = t["two_over_one_torcs"]
+    res["torcs_over_pendulum_same_shapes"] = t["torcs_over_pendulum_same_shapes"]
     print(f"TORCS ({ns.variant}, confirm grid) / InvertedPendulum, same learner, one pinned worker "
           f"on core(s) {','.join(map(str, slots[0]))}: {t['torcs_over_pendulum']:.3f} "
           f"({t['one_torcs_steps_per_s']:.1f} / {t['pendulum_steps_per_s']:.1f} steps/s); "
           "each simulator on its worker's core(s) (checked)")
+    print(f"same, the pendulum seen with TORCS's observation and action sizes (the learner's "
+          f"update then costs what it costs on TORCS): {t['torcs_over_pendulum_same_shapes']:.3f} "
+          f"({t['one_torcs_steps_per_s']:.1f} / {t['pendulum_same_shapes_steps_per_s']:.1f} "
+          "steps/s)")
     if t["two_over_one_torcs"] is None:
         print("two pinned TORCS workers: skipped (one core; needs two): two_over_one_torcs null")
     else:

@@ -7,6 +7,11 @@ updates per second, divided by that rate.
 
     python benchmarks/train_throughput.py [--steps 3000] [--sb3-python PATH] [--out FILE]
 
+``so_over_ddpg`` is SO-DDPG's wall time per step over DDPG's; ``so_over_ddpg_same_path`` the
+same for an SO-DDPG whose gate never fires, which then follows DDPG's trajectory step for step
+(its D rating every step and trained on every early end): the survival layer's own cost, without
+the shorter or longer episodes a firing gate brings.
+
 SB3 (PyTorch) is an optional extra: ``pip install -e .[bench]``, or point ``--sb3-python`` at an
 interpreter that has it. Figures are ratios against baselines measured in the same run.
 """
@@ -45,13 +50,14 @@ print(json.dumps({"steps_per_s": steps / dt, "torch": torch.__version__}))
 class SorlLoop:
     """One agent and its environment, stepped as the trainer does (act, step, observe, update)."""
 
-    def __init__(self, algo: str, warm: int, fused: bool = True):
+    def __init__(self, algo: str, warm: int, fused: bool = True, **settings: object):
         import gymnasium as gym
 
         import sorl
 
         self.env = gym.make("InvertedPendulum-v5")
-        self.agent = sorl.make_agent(algo, self.env, seed=0, warmup_steps=warm, gate="threshold")
+        self.agent = sorl.make_agent(algo, self.env, seed=0, warmup_steps=warm, gate="threshold",
+                                     **settings)
         self.obs, _ = self.env.reset(seed=0)
         self.agent.begin_episode()
         self.seconds = 0.0
@@ -92,6 +98,10 @@ def sorl_rates(steps: int, warm: int, rounds: int = 6) -> dict[str, dict[str, fl
     loops = {algo: SorlLoop(algo, warm) for algo in ("ddpg", "so-ddpg")}
     # the two calls a step made before the fused step (issue 10), for the ratio
     loops["ddpg-unfused"] = SorlLoop("ddpg", warm, fused=False)
+    # SO-DDPG whose gate never fires: DDPG's own trajectory step for step (common random
+    # numbers), D still rating every step and trained on every early end, so the ratio is the
+    # layer's cost alone, not that of the other episodes a firing gate makes
+    loops["so-ddpg-same-path"] = SorlLoop("so-ddpg", warm, min_terminations=10**9)
     for lp in loops.values():
         lp.run(warm + 300, timed=False)  # warm-up, first terminations, every compilation
     for _ in range(rounds):
@@ -151,6 +161,10 @@ def main() -> None:
     # wall time per step of SO-DDPG over DDPG's (issue 10's bar: at most 1.05)
     res["so_over_ddpg"] = res["sorl_ddpg"]["steps_per_s"] / res["sorl_so-ddpg"]["steps_per_s"]
     print(f"SO-DDPG time per step / DDPG's: {res['so_over_ddpg']:.2f}x")
+    res["so_over_ddpg_same_path"] = (res["sorl_ddpg"]["steps_per_s"]
+                                     / res["sorl_so-ddpg-same-path"]["steps_per_s"])
+    print(f"same, the gate never firing (DDPG's own episodes, D trained as usual): "
+          f"{res['so_over_ddpg_same_path']:.2f}x")
     write_json(ns.out, res)
 
 

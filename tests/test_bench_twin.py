@@ -1,0 +1,56 @@
+"""The benchmarks' shape-matched pendulum twin: the pendulum itself, seen at TORCS's sizes."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
+from _common import PADDED_PENDULUM, PaddedPendulum, confirm_config, pendulum_twin
+
+
+# the checker remarks on InvertedPendulum-v5's own spaces (infinite bounds, a [-3, 3] action)
+@pytest.mark.filterwarnings("ignore:.*infinity", "ignore:.*symmetric and normalized")
+def test_padded_pendulum_is_the_pendulum():
+    padded = gym.make(PADDED_PENDULUM, obs_dim=29, act_dim=3)
+    plain = gym.make("InvertedPendulum-v5")
+    check_env(padded.unwrapped, skip_render_check=True)
+    o, _ = padded.reset(seed=3)
+    p, _ = plain.reset(seed=3)
+    assert o.shape == (29,) and padded.action_space.shape == (3,)
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        a = padded.action_space.sample() if rng.random() < 0.5 else rng.uniform(-3, 3, 3)
+        a = np.clip(a, padded.action_space.low, padded.action_space.high).astype(np.float32)
+        o, r, te, tr, _ = padded.step(a)
+        p, rp, tep, trp, _ = plain.step(a[:1])
+        np.testing.assert_array_equal(o[:4], p)
+        assert not o[4:].any() and (r, te, tr) == (rp, tep, trp)
+        if te or tr:
+            o, _ = padded.reset(seed=4)
+            p, _ = plain.reset(seed=4)
+    padded.close()
+    plain.close()
+
+
+def test_padded_pendulum_rejects_bad_sizes():
+    with pytest.raises(ValueError, match="obs_dim >= 4"):
+        PaddedPendulum(3, 1)
+
+
+def test_same_shapes_twin_has_the_torcs_learner():
+    torcs = confirm_config("ddpg")
+    twin = pendulum_twin(torcs, same_shapes=True)
+    assert twin["env"] == PADDED_PENDULUM
+    assert twin["env_kwargs"] == {"obs_dim": 29, "act_dim": 3}
+    # the learner, lineage noise included, is the TORCS one exactly
+    assert twin["ddpg"] == torcs["ddpg"]
+    assert {k: v for k, v in twin.items() if k not in ("env", "env_kwargs")} == {
+        k: v for k, v in torcs.items() if k not in ("env", "env_kwargs")
+    }
