@@ -17,6 +17,7 @@ import typing
 from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
 
+from sorl import interrupt
 from sorl.config import TrainConfig, coerce, field_docs, load_toml, merge, validate
 from sorl.errors import ConfigError, NonFiniteLossError, SorlError
 
@@ -152,15 +153,16 @@ def _train(argv: list[str]) -> int:
             f"sorl: training {cfg.algo} on {cfg.env} (seed {cfg.seed}) -> {cfg.run_dir}",
             file=sys.stderr,
         )
+        interrupt.sigterm_as_interrupt()
         try:
             summary = api.train(agent, env, run_dir=cfg.run_dir, resume=bool(ns.resume))
         except KeyboardInterrupt:
+            how = "terminated (SIGTERM)" if interrupt.terminated() else "interrupted"
             print(
-                "sorl: interrupted; checkpoint saved, continue with: "
-                + resume_command(cfg.run_dir),
+                f"sorl: {how}; checkpoint saved, continue with: " + resume_command(cfg.run_dir),
                 file=sys.stderr,
             )
-            return 130
+            return interrupt.EXIT_TERMINATED if interrupt.terminated() else 130
         except Exception as e:
             return _died(e, cfg.run_dir)
     finally:

@@ -16,6 +16,7 @@ import gymnasium as gym
 import numpy as np
 
 import sorl.checkpoint as checkpoint
+from sorl import interrupt
 from sorl.agent import Agent
 from sorl.config import dump_toml
 from sorl.errors import EnvError, NonFiniteLossError
@@ -208,6 +209,7 @@ def run(
     last_eval: dict[str, Any] | None = prog.last_eval
     try:
         while _budget_left(cfg, prog) and not prog.done:
+            interrupt.check()
             if cfg.stop_at_unix and time.time() >= cfg.stop_at_unix:
                 # a clean stop between episodes: checkpointed below, no summary (resumable)
                 prog.stop_reason = DEADLINE
@@ -359,6 +361,7 @@ def _episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress,
             n += 1
             prog.step += 1
             obs = next_obs
+            interrupt.check()
             if tick is not None and not prog.step & 255:
                 tick(prog)  # a status line is due even within a long episode
             if last:

@@ -5,8 +5,10 @@ own cores, :func:`cpu_slots`) or Ray tasks on a cluster. Both run
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import multiprocessing as mp
 import os
+import signal
 import socket
 from typing import Any
 
@@ -32,6 +34,9 @@ class Backend:
     def close(self, cancel: bool = False) -> None:
         pass
 
+    def terminate_workers(self) -> None:
+        """Send SIGTERM to the processes training runs (each then checkpoints and stops)."""
+
 
 class Broken(Exception):
     """The process pool lost a worker: every task in flight failed with it."""
@@ -52,6 +57,8 @@ class LocalBackend(Backend):
     def submit(self, task: dict[str, Any]) -> Any:
         from sorl.experiments.worker import execute_run
 
+        # this pool's workers take SIGTERM as Ctrl-C (a Ray worker is left to Ray's signals)
+        task = {**task, "sigterm": True}
         try:
             return self._pool.submit(execute_run, task)
         except cf.process.BrokenProcessPool:
@@ -71,6 +78,13 @@ class LocalBackend(Backend):
 
     def close(self, cancel: bool = False) -> None:
         self._pool.shutdown(wait=True, cancel_futures=cancel)
+
+    def terminate_workers(self) -> None:
+        # the executor keeps its worker processes in a private dict: no public way to signal
+        for proc in list(getattr(self._pool, "_processes", {}).values()):
+            # exited already, or not started (pid None)
+            with contextlib.suppress(ProcessLookupError, TypeError):
+                os.kill(proc.pid, signal.SIGTERM)
 
 
 def cpu_slots(workers: int) -> list[list[int] | None]:

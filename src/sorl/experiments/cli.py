@@ -8,6 +8,7 @@ import sys
 import typing
 from pathlib import Path
 
+from sorl import interrupt
 from sorl.errors import SorlError
 
 
@@ -91,6 +92,7 @@ def reproduce_main(argv: list[str]) -> int:
 
             return matmul_rate()
 
+        interrupt.sigterm_as_interrupt()
         res = run_grids(grids, Path(ns.results), ns.preset, workers=ns.workers,
                         ray_address=ns.ray, command=command_line(["reproduce", *argv]),
                         progress=not ns.no_progress, rate_fn=rate, commit=ns.commit,
@@ -99,9 +101,9 @@ def reproduce_main(argv: list[str]) -> int:
     except SorlError as e:
         return _fail("sorl reproduce", e)
     except KeyboardInterrupt:
-        print("sorl reproduce: interrupted; run the same command again to resume",
-              file=sys.stderr)
-        return 130
+        how = "terminated (SIGTERM)" if interrupt.terminated() else "interrupted"
+        print(f"sorl reproduce: {how}; run the same command again to resume", file=sys.stderr)
+        return interrupt.EXIT_TERMINATED if interrupt.terminated() else 130
     print(f"sorl reproduce: {res.done} run(s) trained, {res.skipped} already complete, "
           f"{len(res.failed)} failed, {res.wall_s:.0f} s", file=sys.stderr)
     if stop_at:

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from sorl import interrupt
 from sorl.checkpoint import write_bytes_atomic
 from sorl.experiments import budget as bud
 from sorl.experiments.backends import Backend, LocalBackend, RayBackend, cpu_slots
@@ -245,6 +246,7 @@ def run_grids(
                 running[h], slot_of[h] = s, slot
                 view.log(f"start {s.who}" + (f" (attempt {s.attempts})"
                                                        if s.attempts > 1 else ""))
+            interrupt.check()
             for h in backend.wait(list(running), timeout=1.0):
                 s = running.pop(h)
                 free.append(slot_of.pop(h))
@@ -285,7 +287,10 @@ def run_grids(
                 rates = bud.measure(results, fallback_rate, rates_from)
             view.update()
     except KeyboardInterrupt:
-        # The workers got the same SIGINT: each saves its checkpoint; wait for them.
+        # A terminal's Ctrl-C reaches the workers too; a SIGTERM (kill, a scheduler) reached
+        # only this process: pass it on. Either way each worker saves its checkpoint; wait.
+        if interrupt.terminated():
+            backend.terminate_workers()
         out.interrupted = True
         raise
     finally:

@@ -14,6 +14,8 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from sorl import interrupt
+
 #: The small files of a run that are its results: what travels back from a Ray node without the
 #: shared results dir, what ``--reuse`` copies and ``--commit`` commits (with the traces).
 #: Checkpoints (they hold the replay buffer) and TensorBoard events are not results.
@@ -36,6 +38,8 @@ def execute_run(task: dict[str, Any]) -> dict[str, Any]:
     A run directory that already holds a run is resumed (exactly, from its latest checkpoint;
     from scratch if it was killed before the first one).
     """
+    if task.get("sigterm"):  # a local worker: the driver passes SIGTERM on; checkpoint, stop
+        interrupt.sigterm_as_interrupt()
     if task.get("cpus") and hasattr(os, "sched_setaffinity"):
         # before JAX starts: XLA sizes its thread pool to the cores this process may use
         os.sched_setaffinity(0, task["cpus"])

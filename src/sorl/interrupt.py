@@ -1,0 +1,47 @@
+"""SIGTERM stops a run as Ctrl-C does: schedulers, ``kill`` and ``timeout`` send SIGTERM, and a
+run that took it for a hard kill would lose the work since its last periodic checkpoint."""
+
+from __future__ import annotations
+
+import signal
+import threading
+from types import FrameType
+
+#: Exit status of a command stopped by SIGTERM (128 + 15), as the shell reports one killed by it.
+EXIT_TERMINATED = 128 + signal.SIGTERM
+
+_terminated = False
+
+
+def terminated() -> bool:
+    """Whether this process has received SIGTERM since :func:`sigterm_as_interrupt`."""
+    return _terminated
+
+
+def check() -> None:
+    """Raise KeyboardInterrupt if SIGTERM has come. Loops call it at their safe points: the
+    handler's own exception is lost when the signal lands in a finaliser or a garbage-collector
+    callback (JAX has one), which report and swallow it."""
+    if _terminated:
+        raise KeyboardInterrupt
+
+
+def _raise(signum: int, frame: FrameType | None) -> None:
+    global _terminated
+    _terminated = True
+    # a second SIGTERM kills at once, as users expect of a stop that hangs; every write is
+    # atomic, so the last complete checkpoint survives that
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    raise KeyboardInterrupt  # at once, out of a blocking wait too (a sleep, a socket)
+
+
+def sigterm_as_interrupt() -> None:
+    """Raise KeyboardInterrupt on the first SIGTERM, in this process's main thread (a no-op in
+    other threads, and where SIGTERM is ignored on purpose)."""
+    global _terminated
+    if threading.current_thread() is not threading.main_thread():
+        return
+    if signal.getsignal(signal.SIGTERM) is signal.SIG_IGN:
+        return
+    _terminated = False
+    signal.signal(signal.SIGTERM, _raise)

@@ -1,0 +1,112 @@
+"""SIGTERM (kill, a scheduler, the end of a session) stops a run or a grid as Ctrl-C does: the
+checkpoint is written at the stop, not only at the last periodic save, and the same command
+resumes. Periodic checkpoints are off here, so a checkpoint can only come from the stop."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from sorl import checkpoint
+from sorl.interrupt import EXIT_TERMINATED
+from sorl.runlog import read_jsonl
+from tests.experiments.conftest import MINI
+from tests.experiments.pauseenv import ENV_VAR
+
+CMD = [sys.executable, "-c", "import sys; from sorl.cli import main; sys.exit(main())"]
+
+
+@contextlib.contextmanager
+def _session(argv: list[str], **kw: object):
+    """``argv`` in a session of its own, killed with everything it started if the test fails."""
+    p = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True, **kw)  # type: ignore[call-overload]
+    try:
+        yield p
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(p.pid, signal.SIGKILL)
+        p.wait()
+
+
+def _wait_for(cond, proc: subprocess.Popen, seconds: float, what: str) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        if cond():
+            return
+        if proc.poll() is not None:
+            pytest.fail(f"exited ({proc.returncode}) before {what}: {proc.stderr.read()}")
+        time.sleep(0.1)
+    proc.kill()
+    pytest.fail(f"no {what} within {seconds:.0f} s")
+
+
+def test_sigterm_checkpoints_a_training_run_which_then_resumes(tmp_path: Path) -> None:
+    rd = tmp_path / "run"
+    argv = [*CMD, "train", "--algo", "ddpg", "--steps", "2000", "--warmup-steps", "200",
+            "--eval-every", "0", "--ddpg.actor-hidden", "32", "32", "--ddpg.critic-hidden",
+            "32", "32", "--checkpoint-every", "0", "--checkpoint-minutes", "0",
+            "--progress", "false", "--tensorboard", "false", "--run-dir", str(rd)]  # fmt: skip
+    eps = rd / "episodes.jsonl"
+    with _session(argv) as p:
+        _wait_for(lambda: eps.exists() and len(read_jsonl(eps)) >= 3, p, 240, "3 episodes")
+        p.send_signal(signal.SIGTERM)
+        err = p.communicate(timeout=120)[1]
+    assert p.returncode == EXIT_TERMINATED, err
+    assert "terminated (SIGTERM); checkpoint saved, continue with:" in err
+    logged = read_jsonl(eps)
+    ck = checkpoint.load(rd)
+    assert ck["progress"]["episode"] == len(logged) >= 3  # written at the stop
+    r = subprocess.run([*CMD, "train", "--resume", str(rd)], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((rd / "summary.json").read_text())
+    assert summary["steps"] == 2000
+    after = read_jsonl(eps)
+    assert after[: len(logged)] == logged
+    assert [e["episode"] for e in after] == list(range(len(after)))
+
+
+@pytest.mark.slow
+def test_sigterm_to_the_driver_stops_its_workers_with_checkpoints(tmp_path: Path) -> None:
+    text = MINI.read_text().replace('env = "InvertedPendulum-v5"',
+                                    'env = "tests.experiments.pauseenv:PausingPendulum-v0"')
+    text = text.replace("checkpoint_every = 1\n", "checkpoint_every = 100\n")  # none periodic
+    text = text.replace("[env_kwargs]\nmax_episode_steps = 40\n", "")
+    (tmp_path / "g.toml").write_text(text)
+    res = tmp_path / "res"
+    args = [*CMD, "reproduce", str(tmp_path / "g.toml"), "--preset", "quick", "--results",
+            str(res), "--workers", "1", "--no-progress", "--no-report"]
+    # the first run's 3rd reset sleeps (as long as this test needs): the run is mid-way
+    env = {**os.environ, ENV_VAR: str(time.time() + 600)}
+
+    def mid_run() -> bool:
+        runs = list((res / "runs").glob("*")) if (res / "runs").exists() else []
+        return any(len(read_jsonl(d / "episodes.jsonl")) >= 2 for d in runs)
+
+    with _session(args, env=env) as p:
+        _wait_for(mid_run, p, 240, "a run 2 episodes in")
+        time.sleep(1.0)  # into the paused reset
+        p.send_signal(signal.SIGTERM)  # the driver only: it passes the signal on to its worker
+        err = p.communicate(timeout=120)[1]
+    assert p.returncode == EXIT_TERMINATED, err
+    assert "terminated (SIGTERM); run the same command again to resume" in err
+    (rd,) = [d for d in (res / "runs").glob("*") if (d / "episodes.jsonl").exists()]
+    logged = read_jsonl(rd / "episodes.jsonl")
+    assert checkpoint.load(rd)["progress"]["episode"] == len(logged) == 2
+    assert not (rd / "summary.json").exists()
+    inv = json.loads((res / "manifest.json").read_text())["invocations"][-1]
+    assert inv["finished"] is False
+    out = subprocess.run(args, capture_output=True, text=True, timeout=480)
+    assert out.returncode == 0, out.stderr
+    after = read_jsonl(rd / "episodes.jsonl")
+    assert after[:2] == logged and [e["episode"] for e in after] == list(range(6))
+    assert all((d / "summary.json").exists() for d in (res / "runs").glob("*"))
