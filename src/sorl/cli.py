@@ -157,12 +157,12 @@ def _train(argv: list[str]) -> int:
         try:
             summary = api.train(agent, env, run_dir=cfg.run_dir, resume=bool(ns.resume))
         except KeyboardInterrupt:
-            how = "terminated (SIGTERM)" if interrupt.terminated() else "interrupted"
             print(
-                f"sorl: {how}; checkpoint saved, continue with: " + resume_command(cfg.run_dir),
+                f"sorl: {interrupt.how()}; checkpoint saved, continue with: "
+                + resume_command(cfg.run_dir),
                 file=sys.stderr,
             )
-            return interrupt.EXIT_TERMINATED if interrupt.terminated() else 130
+            return interrupt.exit_status()
         except Exception as e:
             return _died(e, cfg.run_dir)
     finally:

@@ -18,6 +18,16 @@ def terminated() -> bool:
     return _terminated
 
 
+def how() -> str:
+    """How the stop came, for the one line a command prints on the way out."""
+    return "terminated (SIGTERM)" if _terminated else "interrupted"
+
+
+def exit_status() -> int:
+    """The exit status of a command stopped by SIGTERM (143) or by Ctrl-C (130)."""
+    return EXIT_TERMINATED if _terminated else 128 + signal.SIGINT
+
+
 def check() -> None:
     """Raise KeyboardInterrupt if SIGTERM has come. Loops call it at their safe points: the
     handler's own exception is lost when the signal lands in a finaliser or a garbage-collector

@@ -45,7 +45,6 @@ def _wait_for(cond, proc: subprocess.Popen, seconds: float, what: str) -> None:
         if proc.poll() is not None:
             pytest.fail(f"exited ({proc.returncode}) before {what}: {proc.stderr.read()}")
         time.sleep(0.1)
-    proc.kill()
     pytest.fail(f"no {what} within {seconds:.0f} s")
 
 

@@ -101,9 +101,9 @@ def reproduce_main(argv: list[str]) -> int:
     except SorlError as e:
         return _fail("sorl reproduce", e)
     except KeyboardInterrupt:
-        how = "terminated (SIGTERM)" if interrupt.terminated() else "interrupted"
-        print(f"sorl reproduce: {how}; run the same command again to resume", file=sys.stderr)
-        return interrupt.EXIT_TERMINATED if interrupt.terminated() else 130
+        print(f"sorl reproduce: {interrupt.how()}; run the same command again to resume",
+              file=sys.stderr)
+        return interrupt.exit_status()
     print(f"sorl reproduce: {res.done} run(s) trained, {res.skipped} already complete, "
           f"{len(res.failed)} failed, {res.wall_s:.0f} s", file=sys.stderr)
     if stop_at:
