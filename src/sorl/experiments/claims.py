@@ -36,9 +36,7 @@ def claim_verdicts(claims: list[dict[str, Any]], variants: dict[str, VariantData
                     details.append(f"{a} vs {b}, final return: P({a} > {b}) = {pf.fmt(2)}")
             v = parts[0] if len(parts) == 1 else stats.all_of(parts, "every reward")
         elif c["kind"] == "survival":
-            short = [f"{n} {len(variants[n].done)}/{len(variants[n].runs)}"
-                     for n in dict.fromkeys(claim_variants(c))
-                     if len(variants[n].done) < len(variants[n].runs)]
+            short = [f"{n} {d}/{k}" for n, d, k in runs_done(c, variants) if d < k]
             if short:
                 # a pre-registered test is read once, on the planned sample: an interim look
                 # is described, never given a verdict
@@ -82,6 +80,13 @@ def survival_verdict(cs: list[ss.Comparison]) -> stats.Verdict:
 def p_value(p: float) -> str:
     """A p-value as verdicts and tables write it (— when there is none)."""
     return "—" if p is None or not math.isfinite(p) else f"{p:.3g}"
+
+
+def runs_done(c: dict[str, Any], variants: dict[str, VariantData]) -> list[tuple[str, int, int]]:
+    """(variant, complete runs, planned runs) for each variant a claim names, once each: an
+    interim look is one where some variant has fewer complete runs than planned."""
+    return [(n, len(variants[n].done), len(variants[n].runs))
+            for n in dict.fromkeys(claim_variants(c))]
 
 
 def claim_variants(c: dict[str, Any]) -> list[str]:

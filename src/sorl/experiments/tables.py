@@ -10,7 +10,12 @@ from typing import Any
 import numpy as np
 
 from sorl.experiments import stats
-from sorl.experiments.claims import claim_variants, p_value, survival_comparisons
+from sorl.experiments.claims import (
+    claim_variants,
+    p_value,
+    runs_done,
+    survival_comparisons,
+)
 from sorl.experiments.figures import fig_km
 from sorl.experiments.loading import Run, VariantData
 
@@ -93,9 +98,9 @@ def survival_lines(gname: str, c: dict[str, Any], variants: dict[str, VariantDat
     cs = survival_comparisons(c, variants)
     horizon = max(variants[n].budget for p in c["pairs"] for n in p)
     corr = str(c.get("correction", "holm"))
-    names = list(dict.fromkeys(claim_variants(c)))
-    interim = any(len(variants[n].done) < len(variants[n].runs) for n in names)
-    done = ", ".join(f"{n} {len(variants[n].done)}/{len(variants[n].runs)}" for n in names)
+    counts = runs_done(c, variants)
+    interim = any(d < k for _n, d, k in counts)
+    done = ", ".join(f"{n} {d}/{k}" for n, d, k in counts)
     lines = [f"**Interim look** (runs done: {done}): the table describes the runs so far; "
              "the verdict waits for every planned run.", ""] if interim else []
     lines += [f"Claim {c['id']} ({c['text']}): episodes to convergence censored at H = "
