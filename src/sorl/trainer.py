@@ -23,6 +23,10 @@ from sorl.errors import EnvError, NonFiniteLossError
 from sorl.runlog import CsvLog, JsonLines, Scalars, read_jsonl
 
 CKPT = Path("checkpoints") / "latest.pkl"
+#: The agent at its first passing evaluation (the metric's convergence point), kept apart from
+#: CKPT because a run that passes once and then fails trains on: its policy that converged is
+#: this one, and the generalisation evaluation needs it.
+FIRST_PASS = Path("checkpoints") / "first-pass.pkl"
 #: stop_reason of a run stopped at ``stop_at_unix``: checkpointed, no summary.json, resumable.
 DEADLINE = "deadline"
 
@@ -41,6 +45,8 @@ class Progress:
     stop_reason: str = ""
     # The last evaluation (without per-episode returns): a resumed run's summary keeps it.
     last_eval: dict[str, Any] | None = None
+    # Training episodes before the first evaluation that counted toward stop_after_evals.
+    first_pass_episode: int | None = None
     # The survival layer's signal over the whole run, for the summary and the status lines.
     gate_total: int = 0
     gate_episodes: int = 0
@@ -189,12 +195,12 @@ def run(
     )
     eval_env = eval_env if eval_env is not None else env
 
-    def save() -> None:
+    def save(path: Path = ckpt) -> None:
         episodes_log.sync()
         evals_log.sync()
         bar.sync()
         checkpoint.save(
-            ckpt,
+            path,
             {
                 "config": cfg,
                 "agent": agent.state_dict(),
@@ -248,6 +254,8 @@ def run(
                     for k, v in last_eval.items()
                     if k not in ("returns", "sim_failures", "gate_activations")
                 }
+                if prog.first_pass_episode == prog.episode:
+                    save(rd / FIRST_PASS)
             prog.wall_s = time.perf_counter() - t0
             bar.update(rec, last_eval, prog)
             due = cfg.checkpoint_every and prog.episode % cfg.checkpoint_every == 0
@@ -303,6 +311,7 @@ def run(
         "wall_s": round(prog.wall_s, 2),
         "stop_reason": prog.stop_reason,
         "last_eval": prog.last_eval,
+        "first_pass_episode": prog.first_pass_episode,
     }
     if agent.survival:
         summary.update(_gate_summary(prog))
@@ -433,6 +442,8 @@ def _eval(
     if cfg.stop_after_evals:
         ok = ev["return"] >= cfg.stop_return and ev["survived"] >= 1.0 and not failures
         prog.good_evals = prog.good_evals + 1 if ok else 0
+        if ok and prog.first_pass_episode is None:
+            prog.first_pass_episode = prog.episode
         if prog.good_evals >= cfg.stop_after_evals:
             prog.done = True
             prog.stop_reason = "converged"

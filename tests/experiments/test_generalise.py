@@ -76,6 +76,8 @@ def test_reproduce_evaluates_a_converged_run(tmp_path: Path) -> None:
     out = json.loads((rd / gen.FILE).read_text())
     assert [t["track"] for t in out["tracks"]] == ["road/spring", "road/e-track-2"]
     assert all(t["reference"]["length"] == 10 for t in out["tracks"])
+    # the policy of the first passing evaluation (after episode 1), not the final one (2)
+    assert out["policy_episode"] == 1 and out["episodes"] == 2
     report = (res / "report.md").read_text()
     assert "## Generalisation" in report and "| torcs-converge:so-ddpg s0 |" in report
     from sorl.experiments.worker import result_files

@@ -1,6 +1,8 @@
 """Generalisation: a converged policy on tracks it never saw (docs/results/confirm/PROTOCOL.md).
 
-Each run that converged is evaluated once per track, noise-free and gate-free, and (SO agents)
+Each run that converged (its first evaluation that survived with R*, docs/metrics.md, whether or
+not later evaluations confirmed it) is evaluated once per track, with the policy of that first
+passing evaluation (``checkpoints/first-pass.pkl``), noise-free and gate-free, and (SO agents)
 through its gate, with the run's own env settings but the track; beside it the reference
 controller (:func:`sorl.experiments.reference.reference_return`, 80 km/h) on the same track.
 The result is ``generalisation.json`` in the run directory, a result file committed with the
@@ -43,9 +45,25 @@ def _episode(agent: Any, env: Any, gate: bool) -> dict[str, Any]:
     return out
 
 
+def policy_checkpoint(run_dir: Path) -> Path:
+    """The checkpoint of the policy that converged: the first passing evaluation's; the final
+    one for a run trained before that was kept (its final policy passed its confirmation)."""
+    from sorl.trainer import CKPT, FIRST_PASS
+
+    first = run_dir / FIRST_PASS
+    try:
+        passed = json.loads((run_dir / "summary.json").read_text()).get("first_pass_episode")
+    except (OSError, ValueError):
+        passed = None
+    # a run that recorded its first pass needs that checkpoint, never the final one instead
+    return first if first.exists() or passed is not None else run_dir / CKPT
+
+
 def evaluate_run(run_dir: Path, tracks: tuple[str, ...] = TRACKS) -> dict[str, Any]:
-    """Evaluate ``run_dir``'s final policy on ``tracks``; write and return :data:`FILE`."""
+    """Evaluate ``run_dir``'s converged policy (:func:`policy_checkpoint`) on ``tracks``; write
+    and return :data:`FILE`."""
     from sorl.api import load, make_env
+    from sorl.checkpoint import load as load_checkpoint
     from sorl.envs.torcs.tracks import resolve_track
     from sorl.experiments.reference import reference_return
 
@@ -56,7 +74,8 @@ def evaluate_run(run_dir: Path, tracks: tuple[str, ...] = TRACKS) -> dict[str, A
     except (OSError, ValueError):
         raise GeneraliseError(f"{run_dir} has no readable summary.json: not a complete run; "
                               "pass the directory of a run that finished") from None
-    agent = load(run_dir)
+    ckpt = policy_checkpoint(run_dir)
+    agent = load(ckpt)
     cfg = agent.cfg
     rows: list[dict[str, Any]] = []
     for t in tracks:
@@ -78,6 +97,8 @@ def evaluate_run(run_dir: Path, tracks: tuple[str, ...] = TRACKS) -> dict[str, A
         "run_id": run_dir.name,
         "stop_reason": summary.get("stop_reason"),
         "episodes": summary.get("episodes"),
+        # the training episodes behind the policy evaluated (its checkpoint's)
+        "policy_episode": load_checkpoint(ckpt)["progress"]["episode"],
         "reference_kmh": REFERENCE_KMH,
         "tracks": rows,
         "survived_fraction": sum(r["policy"]["survived"] for r in rows) / n,
@@ -86,6 +107,12 @@ def evaluate_run(run_dir: Path, tracks: tuple[str, ...] = TRACKS) -> dict[str, A
         out["survived_fraction_gated"] = sum(r["gated"]["survived"] for r in rows) / n
     write_bytes_atomic(run_dir / FILE, (json.dumps(out, indent=2) + "\n").encode())
     return out
+
+
+def converged(summary: dict[str, Any]) -> bool:
+    """A run's ``summary.json`` says it converged: confirmed, or passed once (then trained on)."""
+    return summary.get("stop_reason") == "converged" or (
+        summary.get("first_pass_episode") is not None)
 
 
 def converged_runs(path: Path) -> list[Path]:
@@ -97,7 +124,7 @@ def converged_runs(path: Path) -> list[Path]:
             s = json.loads((d / "summary.json").read_text())
         except (OSError, ValueError):
             continue
-        if s.get("stop_reason") == "converged":
+        if converged(s):
             out.append(d)
     return out
 
@@ -116,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
             if (d / FILE).exists() and not ns.force:
                 print(f"{d.name}: {FILE} already there (--force to redo)")
                 continue
-            if not (d / "checkpoints" / "latest.pkl").exists():
+            if not policy_checkpoint(d).exists():
                 print(f"{d.name}: no checkpoint on this machine (it stays on the machine that "
                       "trained the run); not evaluated")
                 continue

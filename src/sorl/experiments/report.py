@@ -147,7 +147,8 @@ def write_report(results: Path, reps: int | None = None) -> Path:
     gen = generalisation_rows(grids)
     if gen:
         lines += ["## Generalisation", "",
-                  "Each run that converged, evaluated once on tracks it never saw, noise-free "
+                  "Each run that converged, with its policy of the first passing evaluation, "
+                  "evaluated once on tracks it never saw, noise-free "
                   "and gate-free (and through its gate): the fraction of tracks survived, and "
                   "per track its return / the reference controller's (80 km/h) on that track, "
                   "`s` where it survived (`sorl.experiments.generalise`).", "", *gen, ""]

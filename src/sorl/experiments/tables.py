@@ -196,7 +196,8 @@ def runs_table(grids: dict[str, dict[str, VariantData]]) -> list[str]:
 
 
 def generalisation_rows(grids: dict[str, dict[str, VariantData]]) -> list[str]:
-    """One row per converged run with a ``generalisation.json``: the tracks it survives
+    """One row per converged run with a ``generalisation.json``: the episode of the policy
+    evaluated (its first passing evaluation's), the tracks it survives
     (gate-free, and gated for SO runs) and, per track, its return over the reference
     controller's (``s`` marks a track survived). Empty when no run has the file."""
     import json
@@ -216,12 +217,13 @@ def generalisation_rows(grids: dict[str, dict[str, VariantData]]) -> list[str]:
                 tracks = g["tracks"]
                 if not rows:
                     names = " | ".join(t["track"].split("/")[-1] for t in tracks)
-                    rows = [f"| run | survived | survived, gated | {names} |",
-                            "|---|---|---|" + "---|" * len(tracks)]
+                    rows = [f"| run | policy at episode | survived | survived, gated | {names} |",
+                            "|---|---|---|---|" + "---|" * len(tracks)]
                 gated = g.get("survived_fraction_gated")
                 cells = " | ".join(
                     f"{fmt(t['return_over_reference'])}{' s' if t['policy']['survived'] else ''}"
                     if t.get("return_over_reference") is not None else "—" for t in tracks)
-                rows.append(f"| {r.label} s{r.seed} | {g['survived_fraction']:.0%} | "
+                rows.append(f"| {r.label} s{r.seed} | {g.get('policy_episode', '—')} | "
+                            f"{g['survived_fraction']:.0%} | "
                             f"{'—' if gated is None else f'{gated:.0%}'} | {cells} |")
     return rows

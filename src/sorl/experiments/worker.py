@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from sorl import interrupt
+from sorl.experiments.generalise import converged
 
 #: The small files of a run that are its results: what travels back from a Ray node without the
 #: shared results dir, what ``--reuse`` copies and ``--commit`` commits (with the traces).
@@ -91,7 +92,7 @@ def _train(rd: Path, config: dict[str, Any], task: dict[str, Any]) -> dict[str, 
              "cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
              else os.cpu_count(), "machine_cores": os.cpu_count()}
     (rd / "speed.json").write_text(json.dumps(speed) + "\n")
-    if summary.get("stop_reason") == "converged" and task.get("generalise"):
+    if task.get("generalise") and converged(summary):
         # now, while the checkpoint is on this machine: it is not committed
         _generalise(rd, tuple(task["generalise"]))
     return summary
