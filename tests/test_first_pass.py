@@ -57,6 +57,9 @@ def test_a_run_that_never_passes_has_no_first_pass(tmp_path: Path) -> None:
     env = gym.make("Pendulum-v1", max_episode_steps=40)
     agent = sorl.make_agent("ddpg", env, seed=3, **SMALL, warmup_steps=40, eval_every=2,
                             stop_after_evals=1, stop_return=1e9, tensorboard=False)
+    # one left by an earlier attempt that was started again from scratch
+    (tmp_path / "r" / FIRST_PASS).parent.mkdir(parents=True)
+    (tmp_path / "r" / FIRST_PASS).write_bytes(b"stale")
     summary = sorl.train(agent, env, episodes=4, run_dir=tmp_path / "r", progress=False)
     env.close()
     assert summary["first_pass_episode"] is None and summary["stop_reason"] == "budget"

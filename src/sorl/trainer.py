@@ -185,6 +185,10 @@ def run(
     else:
         episodes_log.truncate(0)
         evals_log.truncate(0)
+    if prog.first_pass_episode is None:
+        # one left by an attempt killed before its next checkpoint, or a run started again:
+        # the file exists only for the first pass the progress records
+        (rd / FIRST_PASS).unlink(missing_ok=True)
     # A deadline belongs to this session, not to the run: an interrupted and resumed run keeps
     # the config.toml of one never stopped.
     checkpoint.write_bytes_atomic(
