@@ -66,9 +66,14 @@ def test_report_from_hand_made_runs(tmp_path: Path) -> None:
     failed.mkdir(parents=True)
     (failed / "status.json").write_text(json.dumps(
         {"state": "failed", "attempts": 2, "errors": ["EnvError: boom", "EnvError: boom"]}))
+    (res / "FINDINGS.md").write_text("SO-DDPG converged in every run.\n")
     assert main(["report", str(res), "--reps", "500"]) == 0
     text = (res / "report.md").read_text()
     assert "**Claim 1**" in text and "**supported**" in text
+    # the person's reading sits under the claims, before the grid's tables
+    assert (text.index("## Claims") < text.index("## What it shows and does not\n\n"
+                                                 "SO-DDPG converged in every run.\n")
+            < text.index("| variant |"))
     assert "test CPU" in text and "`sorl reproduce mini`" in text
     # a failed run and every run directory are named with their variant and seed
     assert f"`{base[2].run_id}` (mini:ddpg, seed 2): failed: EnvError: boom" in text

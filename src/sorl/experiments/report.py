@@ -28,9 +28,13 @@ from sorl.experiments.tables import (
     variant_table,
 )
 
+#: A results directory's plain-words reading of its report, shown under the claims when present.
+FINDINGS = "FINDINGS.md"
+
 
 def write_report(results: Path, reps: int | None = None) -> Path:
-    """Write ``RESULTS/report.md`` and ``RESULTS/figures/*.png``; returns the report's path."""
+    """Write ``RESULTS/report.md`` and ``RESULTS/figures/*.png`` (with ``RESULTS/FINDINGS.md``,
+    when there is one, under the claims); returns the report's path."""
     m, grids = load_results(results)
     reps = reps or (2000 if m.get("preset") == "quick" else stats.REPS)
     figs = results / "figures"
@@ -73,6 +77,10 @@ def write_report(results: Path, reps: int | None = None) -> Path:
         lines.append(f"- **Claim {c['id']}** ({c['text']}; {gname}): **{v.verdict}** — "
                      f"{v.reason}")
     lines.append("")
+    findings = results / FINDINGS
+    if findings.exists():
+        # the reading of the numbers in words, written by a person after the runs
+        lines += ["## What it shows and does not", "", findings.read_text().strip(), ""]
     for gname, vs in grids.items():
         g = m["grids"][gname]
         inc = "".join(f", including `{f}` (sha256 {sha[:12]})"
