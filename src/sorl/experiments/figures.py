@@ -202,7 +202,10 @@ def fig_km(gname: str, c: dict[str, Any], variants: dict[str, VariantData], out:
         t, conv = v.conv()
         x, s = ss.km_steps(t, conv, horizon)
         col = _COLOURS[i % len(_COLOURS)]
-        ax.step(x, s, where="post", color=col, lw=1.6,
+        # arms that never converge share the line at 1: each its own dash, the first widest,
+        # so that none hides another
+        ax.step(x, s, where="post", color=col, lw=1.6 + 1.2 * (len(vs) - 1 - i) / max(len(vs), 1),
+                ls=("-", "--", ":", "-.")[i % 4], zorder=2 + i,
                 label=f"{v.name} ({sum(conv)}/{len(conv)} converged)")
         cens = np.asarray([ti for ti, k in zip(t, conv, strict=True) if not k], np.float64)
         if cens.size:
