@@ -363,10 +363,7 @@ class SurvivalAgent(Agent):
     def load_state_dict(self, d: dict[str, Any]) -> None:
         super().load_state_dict(d)
         s = d["survival"]
-        treedef = jax.tree.structure(self.dstate)
-        self.dstate = jax.tree.unflatten(
-            treedef, [jnp.asarray(x) for x in jax.tree.leaves(s["dstate"])]
-        )
+        self.dstate = danger.restore(s["dstate"], self.dstate)
         self.labelled.load_state_dict(s["labelled"])
         self.terminations = int(s["terminations"])
         if "dkey" not in s:
