@@ -22,6 +22,27 @@ def write_json(path: str | Path, res: dict) -> None:
     print(f"wrote {out}")
 
 
+def paired_time_ratio(num: list[tuple[int, float]], den: list[tuple[int, float]],
+                      reps: int = 4000, seed: int = 0) -> dict[str, Any]:
+    """Time per step of ``num`` over ``den``, from their (steps, seconds) in the same rounds:
+    over all rounds (``ratio``), per round, the rounds' median, and a 95% percentile bootstrap
+    interval of ``ratio`` with the rounds resampled in pairs (a round's two runs were close in
+    time, so a load drift moves both)."""
+    a, b = np.asarray(num, float), np.asarray(den, float)
+    if a.shape != b.shape or len(a) == 0:
+        raise ValueError(f"paired rounds needed, got {len(a)} and {len(b)}")
+
+    def ratio(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return (x[..., 1].sum(-1) / x[..., 0].sum(-1)) / (y[..., 1].sum(-1) / y[..., 0].sum(-1))
+
+    idx = np.random.default_rng(seed).integers(0, len(a), (reps, len(a)))
+    boot = ratio(a[idx], b[idx])
+    per = (a[:, 1] / a[:, 0]) / (b[:, 1] / b[:, 0])
+    return {"ratio": float(ratio(a, b)), "per_round": per.tolist(),
+            "median": float(np.median(per)),
+            "ci95": [float(np.quantile(boot, 0.025)), float(np.quantile(boot, 0.975))]}
+
+
 def confirm_config(variant: str = "ddpg", seed: int = 0) -> dict[str, Any]:
     """The config of one run of the confirmatory grid (experiments/confirm.toml), env_kwargs
     included."""

@@ -5,12 +5,15 @@ InvertedPendulum-v5. The script also measures this machine's float32 matrix-mult
 reports the fraction of the compute limit reached: FLOPs per update (XLA's own count) times
 updates per second, divided by that rate.
 
-    python benchmarks/train_throughput.py [--steps 3000] [--sb3-python PATH] [--out FILE]
+    python benchmarks/train_throughput.py [--steps 6000] [--rounds 12] [--sb3-python PATH]
+        [--out FILE]
 
 ``so_over_ddpg`` is SO-DDPG's wall time per step over DDPG's; ``so_over_ddpg_same_path`` the
 same for an SO-DDPG whose gate never fires, which then follows DDPG's trajectory step for step
 (its D rating every step and trained on every early end): the survival layer's own cost, without
-the shorter or longer episodes a firing gate brings.
+the shorter or longer episodes a firing gate brings. Each ratio comes with the median of the
+rounds' own ratios and a 95% bootstrap interval (rounds resampled in pairs): on these VMs one
+round can differ from the next by a few percent, as much as the bars' margins.
 
 SB3 (PyTorch) is an optional extra: ``pip install -e .[bench]``, or point ``--sb3-python`` at an
 interpreter that has it. Figures are ratios against baselines measured in the same run.
@@ -25,7 +28,7 @@ import subprocess
 import sys
 import time
 
-from _common import write_json
+from _common import paired_time_ratio, write_json
 
 SB3_SNIPPET = r"""
 import json, sys, time
@@ -62,6 +65,7 @@ class SorlLoop:
         self.agent.begin_episode()
         self.seconds = 0.0
         self.steps = 0
+        self.rounds: list[tuple[int, float]] = []  # (steps, seconds) of each timed run
         self.fused = fused  # the trainer's step: the next action in the update's call
 
     def run(self, n: int, timed: bool = True) -> None:
@@ -84,8 +88,10 @@ class SorlLoop:
         jax.block_until_ready(agent.state)
         self.obs = obs
         if timed:
-            self.seconds += time.perf_counter() - t
+            dt = time.perf_counter() - t
+            self.seconds += dt
             self.steps += n
+            self.rounds.append((n, dt))
 
     def flops_per_update(self) -> float:
         from sorl.experiments.speed import flops_per_update
@@ -93,8 +99,10 @@ class SorlLoop:
         return flops_per_update(self.agent)
 
 
-def sorl_rates(steps: int, warm: int, rounds: int = 6) -> dict[str, dict[str, float]]:
-    """DDPG and SO-DDPG steps/s, measured in alternating rounds so machine load affects both."""
+def sorl_rates(steps: int, warm: int, rounds: int = 6) -> tuple[dict[str, dict[str, float]],
+                                                                dict[str, SorlLoop]]:
+    """DDPG and SO-DDPG steps/s, measured in alternating rounds (the order rotating) so that
+    machine load affects all of them; the loops too, for their per-round times."""
     loops = {algo: SorlLoop(algo, warm) for algo in ("ddpg", "so-ddpg")}
     # the two calls a step made before the fused step (issue 10), for the ratio
     loops["ddpg-unfused"] = SorlLoop("ddpg", warm, fused=False)
@@ -104,17 +112,21 @@ def sorl_rates(steps: int, warm: int, rounds: int = 6) -> dict[str, dict[str, fl
     loops["so-ddpg-same-path"] = SorlLoop("so-ddpg", warm, min_terminations=10**9)
     for lp in loops.values():
         lp.run(warm + 300, timed=False)  # warm-up, first terminations, every compilation
-    for _ in range(rounds):
-        for lp in loops.values():
+    order = list(loops.values())
+    for r in range(rounds):
+        for lp in order[r % len(order):] + order[: r % len(order)]:
             lp.run(steps // rounds)
-    return {algo: {"steps_per_s": lp.steps / lp.seconds, "flops_per_update": lp.flops_per_update()}
-            for algo, lp in loops.items()}
+    rates = {algo: {"steps_per_s": lp.steps / lp.seconds,
+                    "flops_per_update": lp.flops_per_update()} for algo, lp in loops.items()}
+    return rates, loops
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--steps", type=int, default=3000)
+    p.add_argument("--steps", type=int, default=6000)
     p.add_argument("--warmup", type=int, default=500)
+    p.add_argument("--rounds", type=int, default=12,
+                   help="rounds of alternating timed runs (the steps split among them)")
     p.add_argument("--sb3-python", default=None,
                    help="python with stable-baselines3 (default: this one, if it has it)")
     p.add_argument("--out", default="benchmarks/out/train_throughput.json")
@@ -132,7 +144,8 @@ def main() -> None:
     res: dict[str, object] = {"machine": machine()["cpu"],
                               "cores": threads, "matmul_flops": rate, "batch32_dot_flops": dot_rate,
                               "steps": ns.steps}
-    for algo, r in sorl_rates(ns.steps, ns.warmup).items():
+    rates, loops = sorl_rates(ns.steps, ns.warmup, ns.rounds)
+    for algo, r in rates.items():
         limit = rate / r["flops_per_update"] if r["flops_per_update"] else float("nan")
         r["compute_limit_updates_per_s"] = limit
         r["fraction_of_limit"] = r["steps_per_s"] / limit
@@ -155,16 +168,24 @@ def main() -> None:
         res["sb3_ddpg"] = None
         last = (proc.stderr.strip().splitlines() or ["?"])[-1]
         print(f"SB3 baseline skipped ({last}); install with pip install -e .[bench]")
-    res["fused_over_unfused"] = (res["sorl_ddpg-unfused"]["steps_per_s"]
-                                 / res["sorl_ddpg"]["steps_per_s"])
-    print(f"DDPG time per step, fused step / two calls: {res['fused_over_unfused']:.3f}x")
+    ratios = {"fused_over_unfused": ("ddpg", "ddpg-unfused"), "so_over_ddpg": ("so-ddpg", "ddpg"),
+              "so_over_ddpg_same_path": ("so-ddpg-same-path", "ddpg")}
+    res["rounds"] = ns.rounds
+    for key, (num, den) in ratios.items():
+        t = paired_time_ratio(loops[num].rounds, loops[den].rounds)
+        res[key] = t["ratio"]  # time per step, all rounds: the issue's figure
+        res[f"{key}_rounds"] = t
+    lo, hi = res["fused_over_unfused_rounds"]["ci95"]
+    print(f"DDPG time per step, fused step / two calls: {res['fused_over_unfused']:.3f}x "
+          f"(95% interval over rounds {lo:.3f}-{hi:.3f})")
     # wall time per step of SO-DDPG over DDPG's (issue 10's bar: at most 1.05)
-    res["so_over_ddpg"] = res["sorl_ddpg"]["steps_per_s"] / res["sorl_so-ddpg"]["steps_per_s"]
-    print(f"SO-DDPG time per step / DDPG's: {res['so_over_ddpg']:.2f}x")
-    res["so_over_ddpg_same_path"] = (res["sorl_ddpg"]["steps_per_s"]
-                                     / res["sorl_so-ddpg-same-path"]["steps_per_s"])
+    t = res["so_over_ddpg_rounds"]
+    print(f"SO-DDPG time per step / DDPG's: {res['so_over_ddpg']:.3f}x (median of {ns.rounds} "
+          f"rounds {t['median']:.3f}; 95% interval {t['ci95'][0]:.3f}-{t['ci95'][1]:.3f})")
+    t = res["so_over_ddpg_same_path_rounds"]
     print(f"same, the gate never firing (DDPG's own episodes, D trained as usual): "
-          f"{res['so_over_ddpg_same_path']:.2f}x")
+          f"{res['so_over_ddpg_same_path']:.3f}x (median {t['median']:.3f}; 95% interval "
+          f"{t['ci95'][0]:.3f}-{t['ci95'][1]:.3f})")
     write_json(ns.out, res)
 
 

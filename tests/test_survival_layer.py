@@ -213,3 +213,25 @@ def test_common_random_numbers_through_the_cli(tmp_path):
         returns[algo] = [json.loads(x)["return"] for x in lines]
     assert len(returns["ddpg"]) > 10
     assert returns["so-ddpg"] == returns["ddpg"]
+
+
+def test_labelled_buffer_extend_is_pair_by_pair_in_order():
+    """An episode's pairs enter the ring in order, wrapping and overwriting the oldest, as
+    appending them one by one would; lengths that disagree are refused."""
+    from sorl.replay import LabelledBuffer
+
+    rng = np.random.default_rng(0)
+    buf, ref = LabelledBuffer(7, 2, 1), {"obs": np.zeros((7, 2)), "act": np.zeros((7, 1)),
+                                         "label": np.zeros(7)}
+    ptr = size = 0
+    for n in (3, 5, 0, 16, 2):  # wraps, and one episode longer than the ring
+        o, a, y = rng.standard_normal((n, 2)), rng.standard_normal((n, 1)), rng.uniform(0, 1, n)
+        buf.extend(o.astype(np.float32), a.astype(np.float32), y.astype(np.float32))
+        for i in range(n):
+            ref["obs"][ptr], ref["act"][ptr], ref["label"][ptr] = o[i], a[i], y[i]
+            ptr, size = (ptr + 1) % 7, min(size + 1, 7)
+        assert (buf.ptr, buf.size) == (ptr, size)
+        for k, v in ref.items():
+            np.testing.assert_array_equal(getattr(buf, k), v.astype(np.float32))
+    with pytest.raises(ValueError, match="one of each per pair"):
+        buf.extend(np.zeros((2, 2), np.float32), np.zeros((3, 1), np.float32), np.zeros(2))

@@ -74,11 +74,19 @@ class LabelledBuffer:
         self.size = 0
 
     def extend(self, obs: np.ndarray, act: np.ndarray, label: np.ndarray) -> None:
-        for o, a, y in zip(obs, act, label, strict=True):
-            i = self.ptr
-            self.obs[i], self.act[i], self.label[i] = o, a, y
-            self.ptr = (i + 1) % self.capacity
-            self.size = min(self.size + 1, self.capacity)
+        """Append an episode's pairs in order; past capacity the oldest are overwritten."""
+        n = len(label)
+        if len(obs) != n or len(act) != n:
+            raise ValueError(f"extend: {len(obs)} observations, {len(act)} actions and {n} "
+                             "labels; pass one of each per pair")
+        # one slice assignment per field, not a Python loop per pair: an episode of a
+        # thousand steps is labelled at its end, between two training steps
+        idx = (self.ptr + np.arange(n)) % self.capacity
+        keep = slice(max(0, n - self.capacity), n)  # what a longer episode leaves in the ring
+        self.obs[idx[keep]], self.act[idx[keep]] = obs[keep], act[keep]
+        self.label[idx[keep]] = label[keep]
+        self.ptr = (self.ptr + n) % self.capacity
+        self.size = min(self.size + n, self.capacity)
 
     def gather(self, idx: np.ndarray) -> dict[str, np.ndarray]:
         return {"obs": self.obs[idx], "act": self.act[idx], "label": self.label[idx]}

@@ -8,6 +8,7 @@ its pairs are labelled with f_d(i, n) and D is trained on them by supervised lea
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import gymnasium as gym
@@ -84,6 +85,15 @@ class SurvivalAgent(Agent):
         need_prev = not need_prop
         need_min = sc.avoid == "min-danger" and avoid is None
 
+        def draw(dkey: jax.Array) -> tuple[jax.Array, jax.Array]:
+            """(the stream's next key, the min-danger candidates' key). Only min-danger avoidance
+            draws from this stream: for the others it stays put, as a split nobody reads would
+            cost every step a dozen compiled kernels (threefry's rounds)."""
+            if need_min:
+                nxt, kc = jax.random.split(dkey)
+                return nxt, kc
+            return dkey, dkey
+
         def rate(
             dparams: Any,
             obs: jax.Array,
@@ -119,7 +129,7 @@ class SurvivalAgent(Agent):
             dkey: jax.Array,
         ) -> tuple[jax.Array, jax.Array, jax.Array]:
             packed, key = explore_fn(params, obs, noise, pull, rand_a, use_rand, key)
-            dkey, kc = jax.random.split(dkey)
+            dkey, kc = draw(dkey)
             rated = rate(dparams, obs, packed[: self.act_dim], prev_obs, prev_act, kc)
             return jnp.concatenate([packed, rated]), key, dkey
 
@@ -132,7 +142,7 @@ class SurvivalAgent(Agent):
             dkey: jax.Array,
         ) -> tuple[jax.Array, jax.Array]:
             a = policy(params, obs[None])[0]
-            dkey, kc = jax.random.split(dkey)
+            dkey, kc = draw(dkey)
             return jnp.concatenate([a, a, rate(dparams, obs, a, prev_obs, prev_act, kc)]), dkey
 
         def so_update(
@@ -206,7 +216,7 @@ class SurvivalAgent(Agent):
         executed, self._proposed, fired, d = self._through_gate(v, obs, self.gate)
         self._fired_now = fired
         self._ep_fired += fired
-        if np.isfinite(d):
+        if math.isfinite(d):  # a Python float: no NumPy call per step
             self._ep_d.append(d)
         return executed, {"fired": fired, "danger": d}
 
