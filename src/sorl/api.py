@@ -316,7 +316,12 @@ def evaluate(
 
 def load(path: str | Path, env: gym.Env | None = None) -> Agent:
     """An agent restored from a run directory or checkpoint file, ready to ``act``."""
-    payload = load_checkpoint(path)
+    return agent_from_checkpoint(load_checkpoint(path), env)
+
+
+def agent_from_checkpoint(payload: dict[str, Any], env: gym.Env | None = None) -> Agent:
+    """:func:`load` for a checkpoint already read (``sorl.checkpoint.load``), so that a caller
+    who needs its other fields (the progress) reads it once."""
     cfg = payload["config"]
     obs_space, act_space = Agent.payload_spaces(payload)
     if env is not None:

@@ -62,7 +62,7 @@ def policy_checkpoint(run_dir: Path) -> Path:
 def evaluate_run(run_dir: Path, tracks: tuple[str, ...] = TRACKS) -> dict[str, Any]:
     """Evaluate ``run_dir``'s converged policy (:func:`policy_checkpoint`) on ``tracks``; write
     and return :data:`FILE`."""
-    from sorl.api import load, make_env
+    from sorl.api import agent_from_checkpoint, make_env
     from sorl.checkpoint import load as load_checkpoint
     from sorl.envs.torcs.tracks import resolve_track
     from sorl.experiments.reference import reference_return
@@ -74,8 +74,8 @@ def evaluate_run(run_dir: Path, tracks: tuple[str, ...] = TRACKS) -> dict[str, A
     except (OSError, ValueError):
         raise GeneraliseError(f"{run_dir} has no readable summary.json: not a complete run; "
                               "pass the directory of a run that finished") from None
-    ckpt = policy_checkpoint(run_dir)
-    agent = load(ckpt)
+    payload = load_checkpoint(policy_checkpoint(run_dir))
+    agent = agent_from_checkpoint(payload)
     cfg = agent.cfg
     rows: list[dict[str, Any]] = []
     for t in tracks:
@@ -98,7 +98,7 @@ def evaluate_run(run_dir: Path, tracks: tuple[str, ...] = TRACKS) -> dict[str, A
         "stop_reason": summary.get("stop_reason"),
         "episodes": summary.get("episodes"),
         # the training episodes behind the policy evaluated (its checkpoint's)
-        "policy_episode": load_checkpoint(ckpt)["progress"]["episode"],
+        "policy_episode": payload["progress"]["episode"],
         "reference_kmh": REFERENCE_KMH,
         "tracks": rows,
         "survived_fraction": sum(r["policy"]["survived"] for r in rows) / n,
