@@ -18,6 +18,9 @@ simulator runs on its worker's cores. Two parts, in one invocation:
    the TORCS learner only in its noise: its single action dimension does not fit the lineage
    noise's per-dimension (theta, mu, sigma) of [steer, accel, brake], so it explores with
    Gaussian noise (std 0.2; ``_common.pendulum_twin``).
+   ``so_over_ddpg_torcs_same_path``: the SO arm of the same seed (``--so-variant``, default
+   ``so-ddpg-c``) with its gate kept shut, so that it drives the same episodes, timed per step
+   against the base worker: the survival layer's cost on the paper's own learner.
    ``torcs_over_pendulum_same_shapes``: the same against the pendulum seen through TORCS's 29
    observations and 3 actions (zeros beside its 4; ``_common.PaddedPendulum``), so that the
    learner, its lineage noise included, is the TORCS learner exactly: what is left of the gap is
@@ -178,14 +181,24 @@ def _get(name: str, kid: tuple[Any, Any, Any], timeout: float) -> Any:
     raise SystemExit(f"worker {name}: no answer within {timeout:.0f} s")
 
 
+def same_path(config: dict[str, Any]) -> dict[str, Any]:
+    """An SO run's config with a gate that never opens: with the survival layer's own random
+    streams it drives the base run's episodes step for step, D rating every step and trained on
+    every early end, so that its speed against the base run's is the layer's cost alone."""
+    return {**config, "survival": {**config.get("survival", {}), "min_terminations": 10**9}}
+
+
 def torcs_rounds(slots: list[list[int]], warm: int, seconds: float, rounds: int,
-                 variant: str) -> dict[str, Any]:
-    """One pinned TORCS worker, its pendulum twin on the same cores, and (with a second slot)
-    two pinned TORCS workers together, alternating in ``rounds`` windows of ``seconds``."""
+                 variant: str, so_variant: str | None = None) -> dict[str, Any]:
+    """One pinned TORCS worker, its pendulum twin on the same cores, (``so_variant``) the SO
+    arm of the same seed with its gate kept shut, and (with a second slot) two pinned TORCS
+    workers together, alternating in ``rounds`` windows of ``seconds``."""
     torcs = confirm_config(variant)
     ctx = mp.get_context("spawn")
     specs = {"torcs": (torcs, slots[0]), "pendulum": (pendulum_twin(torcs), slots[0]),
              "pendulum_same": (pendulum_twin(torcs, same_shapes=True), slots[0])}
+    if so_variant:
+        specs["torcs_so"] = (same_path(confirm_config(so_variant)), slots[0])
     if len(slots) > 1:
         specs["torcs_b"] = (torcs, slots[1])
     kids: dict[str, tuple[Any, Any, Any]] = {}
@@ -202,6 +215,8 @@ def torcs_rounds(slots: list[list[int]], warm: int, seconds: float, rounds: int,
                              f"{i['sim_cpus']}: expected both on {sorted(cpus)}")
     windows = [("one", ["torcs"]), ("pendulum", ["pendulum"]),
                ("pendulum_same", ["pendulum_same"])]
+    if "torcs_so" in kids:
+        windows.append(("so", ["torcs_so"]))
     if "torcs_b" in kids:
         windows.append(("two", ["torcs", "torcs_b"]))
     tally: dict[tuple[str, str], list[float]] = {}
@@ -232,6 +247,7 @@ def torcs_rounds(slots: list[list[int]], warm: int, seconds: float, rounds: int,
     rate = {key: s / t for key, (s, t) in tally.items()}
     one, pend = rate[("one", "torcs")], rate[("pendulum", "pendulum")]
     same = rate[("pendulum_same", "pendulum_same")]
+    so = rate.get(("so", "torcs_so"))
     two = [rate[("two", n)] for n in ("torcs", "torcs_b")] if "torcs_b" in kids else None
     bad = [(n, list(c)) for n, c in sims if list(c) != sorted(specs[n][1])]
     if bad:
@@ -242,6 +258,8 @@ def torcs_rounds(slots: list[list[int]], warm: int, seconds: float, rounds: int,
             "two_torcs_steps_per_s": two, "torcs_over_pendulum": one / pend,
             "torcs_over_pendulum_same_shapes": one / same,
             "two_over_one_torcs": sum(two) / (2 * one) if two else None,
+            "so_variant": so_variant, "so_torcs_same_path_steps_per_s": so,
+            "so_over_ddpg_torcs_same_path": one / so if so else None,
             "simulator_cores": sorted({c for _n, cs in sims for c in cs})}
 
 
@@ -256,6 +274,9 @@ def main() -> None:
     p.add_argument("--warm", type=int, default=600,
                    help="TORCS part: untimed training steps per worker first")
     p.add_argument("--variant", default="ddpg", help="TORCS part: the confirm grid's run (seed 0)")
+    p.add_argument("--so-variant", default="so-ddpg-c",
+                   help="TORCS part: the confirm grid's SO arm timed against --variant with its "
+                        "gate shut (same episodes); 'none' to skip")
     p.add_argument("--cores", default=None,
                    help="comma list of cores to use (default: this process's)")
     p.add_argument("--out", default="benchmarks/out/grid_workers.json")
@@ -298,7 +319,9 @@ def main() -> None:
     res.update(pend)  # the pendulum part's keys, as before the TORCS part
 
     slots = cpu_slots(2) if len(cores) >= 2 else [cores]
-    t = torcs_rounds([list(s) for s in slots if s], ns.warm, ns.seconds, ns.rounds, ns.variant)
+    so_variant = None if ns.so_variant == "none" else ns.so_variant
+    t = torcs_rounds([list(s) for s in slots if s], ns.warm, ns.seconds, ns.rounds, ns.variant,
+                     so_variant)
     res["torcs"] = t
     res["torcs_over_pendulum"] = t["torcs_over_pendulum"]
     res["two_over_one_torcs"] = t["two_over_one_torcs"]
@@ -311,6 +334,12 @@ def main() -> None:
           f"update then costs what it costs on TORCS): {t['torcs_over_pendulum_same_shapes']:.3f} "
           f"({t['one_torcs_steps_per_s']:.1f} / {t['pendulum_same_shapes_steps_per_s']:.1f} "
           "steps/s)")
+    res["so_over_ddpg_torcs_same_path"] = t["so_over_ddpg_torcs_same_path"]
+    if so_variant:
+        print(f"TORCS, {so_variant} with its gate shut (the same episodes as {ns.variant}) / "
+              f"{ns.variant}, time per step: {t['so_over_ddpg_torcs_same_path']:.3f}x "
+              f"({t['one_torcs_steps_per_s']:.1f} / {t['so_torcs_same_path_steps_per_s']:.1f} "
+              "steps/s): the survival layer's cost on the paper's learner")
     if t["two_over_one_torcs"] is None:
         print("two pinned TORCS workers: skipped (one core; needs two): two_over_one_torcs null")
     else:

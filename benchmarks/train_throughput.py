@@ -14,6 +14,8 @@ same for an SO-DDPG whose gate never fires, which then follows DDPG's trajectory
 the shorter or longer episodes a firing gate brings. Each ratio comes with the median of the
 rounds' own ratios and a 95% bootstrap interval (rounds resampled in pairs): on these VMs one
 round can differ from the next by a few percent, as much as the bars' margins.
+``ddpg_twin_over_ddpg`` times a second DDPG loop of the same seed against the first: a ratio that
+should be 1, whose distance from 1 is how far two identical loops part in one process.
 
 SB3 (PyTorch) is an optional extra: ``pip install -e .[bench]``, or point ``--sb3-python`` at an
 interpreter that has it. Figures are ratios against baselines measured in the same run.
@@ -110,6 +112,9 @@ def sorl_rates(steps: int, warm: int, rounds: int = 6) -> tuple[dict[str, dict[s
     # numbers), D still rating every step and trained on every early end, so the ratio is the
     # layer's cost alone, not that of the other episodes a firing gate makes
     loops["so-ddpg-same-path"] = SorlLoop("so-ddpg", warm, min_terminations=10**9)
+    # DDPG again, the same seed: a null ratio. Two identical loops in one process differ by a
+    # few percent (where their buffers landed in memory), which no resampling of rounds shows.
+    loops["ddpg-twin"] = SorlLoop("ddpg", warm)
     for lp in loops.values():
         lp.run(warm + 300, timed=False)  # warm-up, first terminations, every compilation
     order = list(loops.values())
@@ -169,7 +174,8 @@ def main() -> None:
         last = (proc.stderr.strip().splitlines() or ["?"])[-1]
         print(f"SB3 baseline skipped ({last}); install with pip install -e .[bench]")
     ratios = {"fused_over_unfused": ("ddpg", "ddpg-unfused"), "so_over_ddpg": ("so-ddpg", "ddpg"),
-              "so_over_ddpg_same_path": ("so-ddpg-same-path", "ddpg")}
+              "so_over_ddpg_same_path": ("so-ddpg-same-path", "ddpg"),
+              "ddpg_twin_over_ddpg": ("ddpg-twin", "ddpg")}
     res["rounds"] = ns.rounds
     for key, (num, den) in ratios.items():
         t = paired_time_ratio(loops[num].rounds, loops[den].rounds)
@@ -186,6 +192,10 @@ def main() -> None:
     print(f"same, the gate never firing (DDPG's own episodes, D trained as usual): "
           f"{res['so_over_ddpg_same_path']:.3f}x (median {t['median']:.3f}; 95% interval "
           f"{t['ci95'][0]:.3f}-{t['ci95'][1]:.3f})")
+    t = res["ddpg_twin_over_ddpg_rounds"]
+    print(f"null ratio, a second DDPG loop of the same seed / the first: "
+          f"{res['ddpg_twin_over_ddpg']:.3f}x (95% interval {t['ci95'][0]:.3f}-{t['ci95'][1]:.3f}):"
+          " how far two identical loops part")
     write_json(ns.out, res)
 
 

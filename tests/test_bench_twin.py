@@ -54,3 +54,31 @@ def test_same_shapes_twin_has_the_torcs_learner():
     assert {k: v for k, v in twin.items() if k not in ("env", "env_kwargs")} == {
         k: v for k, v in torcs.items() if k not in ("env", "env_kwargs")
     }
+
+
+def test_paired_time_ratio_and_its_interval():
+    """The benchmarks' paired ratio: time per step over all rounds, per round, and a bootstrap
+    interval that holds the ratio and narrows to it when every round agrees."""
+    from _common import paired_time_ratio
+
+    den = [(100, 1.0), (100, 1.1), (200, 2.0), (100, 0.9)]
+    num = [(n, 1.5 * s) for n, s in den]  # 1.5x the time per step in every round
+    t = paired_time_ratio(num, den)
+    assert t["ratio"] == pytest.approx(1.5) and t["median"] == pytest.approx(1.5)
+    assert t["ci95"] == pytest.approx([1.5, 1.5])
+    noisy = [(n, s * f) for (n, s), f in zip(den, (1.4, 1.6, 1.5, 1.45), strict=True)]
+    t = paired_time_ratio(noisy, den)
+    assert 1.4 <= t["ci95"][0] <= t["ratio"] <= t["ci95"][1] <= 1.6
+    with pytest.raises(ValueError, match="paired rounds"):
+        paired_time_ratio(num[:2], den)
+
+
+def test_same_path_config_keeps_the_gate_shut_and_the_rest():
+    from grid_workers import same_path
+
+    so = confirm_config("so-ddpg-c")
+    shut = same_path(so)
+    assert shut["survival"]["min_terminations"] > 10**6
+    assert {k: v for k, v in shut["survival"].items() if k != "min_terminations"} == {
+        k: v for k, v in so["survival"].items() if k != "min_terminations"}
+    assert so["survival"].get("min_terminations", 1) < 10  # the original is untouched
