@@ -26,7 +26,8 @@ simulator runs on its worker's cores. Two parts, in one invocation:
    learner, its lineage noise included, is the TORCS learner exactly: what is left of the gap is
    the environment's, not the larger input layer's. The measures alternate in rounds of
    ``--seconds`` each (one TORCS worker, each pendulum worker, two TORCS workers; the order
-   rotates) so that load drifts affect them all. Every worker first trains ``--warm`` steps
+   rotates) so that load drifts affect them all; ``ci95`` holds a 95% bootstrap interval of
+   each ratio, the rounds resampled in pairs. Every worker first trains ``--warm`` steps
    untimed (compilation, a filled batch, the first episode ends); each timed window starts a
    fresh episode and ends the current one.
 
@@ -47,7 +48,7 @@ import os
 import time
 from typing import Any
 
-from _common import confirm_config, pendulum_twin, write_json
+from _common import confirm_config, paired_time_ratio, pendulum_twin, write_json
 
 
 def _child(cpus: list[int] | None, steps: int, ready: object, start: object, q: object) -> None:
@@ -219,7 +220,7 @@ def torcs_rounds(slots: list[list[int]], warm: int, seconds: float, rounds: int,
         windows.append(("so", ["torcs_so"]))
     if "torcs_b" in kids:
         windows.append(("two", ["torcs", "torcs_b"]))
-    tally: dict[tuple[str, str], list[float]] = {}
+    tally: dict[tuple[str, str], list[tuple[int, float]]] = {}  # (steps, seconds) per round
     sims: set[tuple[str, tuple[int, ...]]] = set()
     try:
         for r in range(rounds):
@@ -234,9 +235,7 @@ def torcs_rounds(slots: list[list[int]], warm: int, seconds: float, rounds: int,
                     kids[n][1].put(("run", start, seconds))
                 for n in names:
                     res = _get(n, kids[n], seconds + 600)
-                    t = tally.setdefault((label, n), [0.0, 0.0])
-                    t[0] += res["steps"]
-                    t[1] += res["seconds"]
+                    tally.setdefault((label, n), []).append((res["steps"], res["seconds"]))
                     if res["sim_cpus"] is not None:
                         sims.add((n, tuple(res["sim_cpus"])))
     finally:
@@ -244,7 +243,13 @@ def torcs_rounds(slots: list[list[int]], warm: int, seconds: float, rounds: int,
             cmds.put(None)
         for p, _cmds, _out in kids.values():
             p.join(timeout=60)
-    rate = {key: s / t for key, (s, t) in tally.items()}
+    rate = {key: sum(n for n, _ in v) / sum(d for _, d in v) for key, v in tally.items()}
+
+    def interval(slow: tuple[str, str], fast: tuple[str, str]) -> list[float]:
+        """95% bootstrap interval, rounds resampled in pairs, of ``fast``'s time per step over
+        ``slow``'s, i.e. of the steps/s ratio slow / fast."""
+        return paired_time_ratio(tally[fast], tally[slow])["ci95"]
+
     one, pend = rate[("one", "torcs")], rate[("pendulum", "pendulum")]
     same = rate[("pendulum_same", "pendulum_same")]
     so = rate.get(("so", "torcs_so"))
@@ -260,7 +265,19 @@ def torcs_rounds(slots: list[list[int]], warm: int, seconds: float, rounds: int,
             "two_over_one_torcs": sum(two) / (2 * one) if two else None,
             "so_variant": so_variant, "so_torcs_same_path_steps_per_s": so,
             "so_over_ddpg_torcs_same_path": one / so if so else None,
+            "ci95": {
+                "torcs_over_pendulum": interval(("one", "torcs"), ("pendulum", "pendulum")),
+                "torcs_over_pendulum_same_shapes": interval(("one", "torcs"),
+                                                            ("pendulum_same", "pendulum_same")),
+                "so_over_ddpg_torcs_same_path": (
+                    paired_time_ratio(tally[("so", "torcs_so")], tally[("one", "torcs")])["ci95"]
+                    if so else None),
+            },
             "simulator_cores": sorted({c for _n, cs in sims for c in cs})}
+
+
+def _ci(lo_hi: list[float]) -> str:
+    return f"{lo_hi[0]:.3f}-{lo_hi[1]:.3f}"
 
 
 def main() -> None:
@@ -326,20 +343,24 @@ def main() -> None:
     res["torcs_over_pendulum"] = t["torcs_over_pendulum"]
     res["two_over_one_torcs"] = t["two_over_one_torcs"]
     res["torcs_over_pendulum_same_shapes"] = t["torcs_over_pendulum_same_shapes"]
+    ci = t["ci95"]
+    res["ci95"] = ci
     print(f"TORCS ({ns.variant}, confirm grid) / InvertedPendulum, same learner, one pinned worker "
           f"on core(s) {','.join(map(str, slots[0]))}: {t['torcs_over_pendulum']:.3f} "
-          f"({t['one_torcs_steps_per_s']:.1f} / {t['pendulum_steps_per_s']:.1f} steps/s); "
+          f"({t['one_torcs_steps_per_s']:.1f} / {t['pendulum_steps_per_s']:.1f} steps/s; 95% "
+          f"interval over {ns.rounds} rounds {_ci(ci['torcs_over_pendulum'])}); "
           "each simulator on its worker's core(s) (checked)")
     print(f"same, the pendulum seen with TORCS's observation and action sizes (the learner's "
           f"update then costs what it costs on TORCS): {t['torcs_over_pendulum_same_shapes']:.3f} "
           f"({t['one_torcs_steps_per_s']:.1f} / {t['pendulum_same_shapes_steps_per_s']:.1f} "
-          "steps/s)")
+          f"steps/s; {_ci(ci['torcs_over_pendulum_same_shapes'])})")
     res["so_over_ddpg_torcs_same_path"] = t["so_over_ddpg_torcs_same_path"]
     if so_variant:
         print(f"TORCS, {so_variant} with its gate shut (the same episodes as {ns.variant}) / "
               f"{ns.variant}, time per step: {t['so_over_ddpg_torcs_same_path']:.3f}x "
               f"({t['one_torcs_steps_per_s']:.1f} / {t['so_torcs_same_path_steps_per_s']:.1f} "
-              "steps/s): the survival layer's cost on the paper's learner")
+              f"steps/s; {_ci(ci['so_over_ddpg_torcs_same_path'])}): the survival layer's cost "
+              "on the paper's learner")
     if t["two_over_one_torcs"] is None:
         print("two pinned TORCS workers: skipped (one core; needs two): two_over_one_torcs null")
     else:
