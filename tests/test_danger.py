@@ -94,6 +94,7 @@ def test_checkpoint_of_the_per_leaf_layout_restores():
     back = danger.restore(old, st)
     for x, y in zip(jax.tree.leaves(back), jax.tree.leaves(st), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-    other = danger.make(SurvivalConfig(hidden=(32, 32)), 29, 3)
-    with pytest.raises(CheckpointError, match=r"survival\.hidden"):
-        danger.restore(old, other.init(jax.random.PRNGKey(0)))
+    other = danger.make(SurvivalConfig(hidden=(32, 32)), 29, 3).init(jax.random.PRNGKey(0))
+    for saved in (old, jax.device_get(st)):  # either layout, into a D of other sizes
+        with pytest.raises(CheckpointError, match=r"survival\.hidden"):
+            danger.restore(saved, other)

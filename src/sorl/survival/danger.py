@@ -88,19 +88,21 @@ def restore(saved: Any, like: DangerState) -> DangerState:
     new = jax.tree.leaves(saved)
     treedef = jax.tree.structure(like)
     if len(new) == treedef.num_leaves:
-        return jax.tree.unflatten(treedef, [jnp.asarray(x) for x in new])
-    # per-leaf layout: params (n leaves), then Adam's count, mu (n), nu (n)
-    n = (len(new) - 1) // 3
-    if len(new) != 3 * n + 1 or treedef.num_leaves != 4:
-        raise CheckpointError(
-            f"checkpoint's NA-function state has {len(new)} arrays, expected "
-            f"{treedef.num_leaves}; use the config the checkpoint was written with"
-        )
+        flat = [jnp.asarray(x) for x in new]
+    else:
+        # per-leaf layout: params (n leaves), then Adam's count, mu (n), nu (n)
+        n = (len(new) - 1) // 3
+        if len(new) != 3 * n + 1 or treedef.num_leaves != 4:
+            raise CheckpointError(
+                f"checkpoint's NA-function state has {len(new)} arrays, expected "
+                f"{treedef.num_leaves}; use the config the checkpoint was written with"
+            )
 
-    def cat(xs: list[Any]) -> jax.Array:
-        return jnp.concatenate([jnp.ravel(jnp.asarray(x)) for x in xs])
+        def cat(xs: list[Any]) -> jax.Array:
+            return jnp.concatenate([jnp.ravel(jnp.asarray(x)) for x in xs])
 
-    flat = [cat(new[:n]), jnp.asarray(new[n]), cat(new[n + 1 : 2 * n + 1]), cat(new[2 * n + 1 :])]
+        flat = [cat(new[:n]), jnp.asarray(new[n]), cat(new[n + 1 : 2 * n + 1]),
+                cat(new[2 * n + 1 :])]
     for x, y in zip(flat, jax.tree.leaves(like), strict=True):
         if x.shape != y.shape:
             raise CheckpointError(
