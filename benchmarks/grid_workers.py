@@ -245,10 +245,10 @@ def torcs_rounds(slots: list[list[int]], warm: int, seconds: float, rounds: int,
             p.join(timeout=60)
     rate = {key: sum(n for n, _ in v) / sum(d for _, d in v) for key, v in tally.items()}
 
-    def interval(slow: tuple[str, str], fast: tuple[str, str]) -> list[float]:
-        """95% bootstrap interval, rounds resampled in pairs, of ``fast``'s time per step over
-        ``slow``'s, i.e. of the steps/s ratio slow / fast."""
-        return paired_time_ratio(tally[fast], tally[slow])["ci95"]
+    def interval(num: tuple[str, str], den: tuple[str, str]) -> list[float]:
+        """95% bootstrap interval, rounds resampled in pairs, of ``num``'s time per step over
+        ``den``'s (the steps/s ratio den / num)."""
+        return paired_time_ratio(tally[num], tally[den])["ci95"]
 
     one, pend = rate[("one", "torcs")], rate[("pendulum", "pendulum")]
     same = rate[("pendulum_same", "pendulum_same")]
@@ -266,12 +266,11 @@ def torcs_rounds(slots: list[list[int]], warm: int, seconds: float, rounds: int,
             "so_variant": so_variant, "so_torcs_same_path_steps_per_s": so,
             "so_over_ddpg_torcs_same_path": one / so if so else None,
             "ci95": {
-                "torcs_over_pendulum": interval(("one", "torcs"), ("pendulum", "pendulum")),
-                "torcs_over_pendulum_same_shapes": interval(("one", "torcs"),
-                                                            ("pendulum_same", "pendulum_same")),
+                "torcs_over_pendulum": interval(("pendulum", "pendulum"), ("one", "torcs")),
+                "torcs_over_pendulum_same_shapes": interval(("pendulum_same", "pendulum_same"),
+                                                            ("one", "torcs")),
                 "so_over_ddpg_torcs_same_path": (
-                    paired_time_ratio(tally[("so", "torcs_so")], tally[("one", "torcs")])["ci95"]
-                    if so else None),
+                    interval(("so", "torcs_so"), ("one", "torcs")) if so else None),
             },
             "simulator_cores": sorted({c for _n, cs in sims for c in cs})}
 

@@ -65,8 +65,6 @@ class SorlLoop:
                                      **settings)
         self.obs, _ = self.env.reset(seed=0)
         self.agent.begin_episode()
-        self.seconds = 0.0
-        self.steps = 0
         self.rounds: list[tuple[int, float]] = []  # (steps, seconds) of each timed run
         self.fused = fused  # the trainer's step: the next action in the update's call
 
@@ -90,10 +88,17 @@ class SorlLoop:
         jax.block_until_ready(agent.state)
         self.obs = obs
         if timed:
-            dt = time.perf_counter() - t
-            self.seconds += dt
-            self.steps += n
-            self.rounds.append((n, dt))
+            self.rounds.append((n, time.perf_counter() - t))
+
+    @property
+    def steps(self) -> int:
+        """Timed steps, all rounds."""
+        return sum(n for n, _ in self.rounds)
+
+    @property
+    def seconds(self) -> float:
+        """Their wall time."""
+        return sum(dt for _, dt in self.rounds)
 
     def flops_per_update(self) -> float:
         from sorl.experiments.speed import flops_per_update

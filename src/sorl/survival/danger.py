@@ -38,6 +38,11 @@ class DangerModel(NamedTuple):
     flatten: Any
 
 
+def _end_to_end(arrays: list[Any]) -> jax.Array:
+    """``arrays`` raveled and laid end to end: the flat layout of θ3 and of Adam's moments."""
+    return jnp.concatenate([jnp.ravel(jnp.asarray(x)) for x in arrays])
+
+
 def make(cfg: SurvivalConfig, obs_dim: int, act_dim: int) -> DangerModel:
     net = Danger(cfg.hidden)
     tx = optax.adam(cfg.lr)
@@ -54,7 +59,7 @@ def make(cfg: SurvivalConfig, obs_dim: int, act_dim: int) -> DangerModel:
         )
 
     def flatten(tree: Any) -> jax.Array:
-        return jnp.concatenate([jnp.ravel(x) for x in jax.tree.leaves(tree)])
+        return _end_to_end(jax.tree.leaves(tree))
 
     def init(key: jax.Array) -> DangerState:
         theta = flatten(net.init(key, o, a))
@@ -97,12 +102,8 @@ def restore(saved: Any, like: DangerState) -> DangerState:
                 f"checkpoint's NA-function state has {len(new)} arrays, expected "
                 f"{treedef.num_leaves}; use the config the checkpoint was written with"
             )
-
-        def cat(xs: list[Any]) -> jax.Array:
-            return jnp.concatenate([jnp.ravel(jnp.asarray(x)) for x in xs])
-
-        flat = [cat(new[:n]), jnp.asarray(new[n]), cat(new[n + 1 : 2 * n + 1]),
-                cat(new[2 * n + 1 :])]
+        flat = [_end_to_end(new[:n]), jnp.asarray(new[n]), _end_to_end(new[n + 1 : 2 * n + 1]),
+                _end_to_end(new[2 * n + 1 :])]
     for x, y in zip(flat, jax.tree.leaves(like), strict=True):
         if x.shape != y.shape:
             raise CheckpointError(
