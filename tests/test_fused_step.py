@@ -13,18 +13,21 @@ import sorl
 SMALL = {"ddpg": "ddpg", "td3": "td3", "sac": "sac"}  # the config section of each
 
 
-def _run(algo: str, fused: bool, steps: int = 400) -> tuple[list[np.ndarray], object]:
+def _run(algo: str, fused: bool, steps: int = 400) -> tuple[list[np.ndarray], object, list]:
     env = gym.make("InvertedPendulum-v5")
     base = algo.removeprefix("so-")
     kw = {SMALL[base]: {"actor_hidden": [32, 32], "critic_hidden": [32, 32], "batch_size": 16}}
+    if algo.startswith("so-"):  # a gate that fires, so that avoidance is in the comparison
+        kw.update(gate="threshold", threshold=0.05, min_terminations=1)
     agent = sorl.make_agent(algo, env, seed=3, warmup_steps=50, **kw)
     obs, _ = env.reset(seed=3)
     agent.begin_episode()
-    actions = []
+    actions, gated = [], []
     for _ in range(steps):
         obs = np.asarray(obs, np.float32)
-        a, _g = agent.explore(obs)
+        a, g = agent.explore(obs)
         actions.append(a.copy())
+        gated.append((g["fired"], g["danger"]) if g else None)
         nxt, r, te, tr, _ = env.step(agent.to_env(a))
         nxt = np.asarray(nxt, np.float32)
         agent.observe(obs, a, float(r), nxt, te, tr)
@@ -35,19 +38,22 @@ def _run(algo: str, fused: bool, steps: int = 400) -> tuple[list[np.ndarray], ob
             agent.begin_episode()
             obs, _ = env.reset()
     env.close()
-    return actions, agent
+    return actions, agent, gated
 
 
 @pytest.mark.parametrize("algo", ["ddpg", "td3", "sac", "so-ddpg", "so-td3", "so-sac"])
 def test_fused_step_is_the_same_computation(algo: str) -> None:
-    a_sep, ag_sep = _run(algo, fused=False)
-    a_fus, ag_fus = _run(algo, fused=True)
+    a_sep, ag_sep, g_sep = _run(algo, fused=False)
+    a_fus, ag_fus, g_fus = _run(algo, fused=True)
     assert ag_fus.updates == ag_sep.updates > 300
     np.testing.assert_array_equal(np.stack(a_fus), np.stack(a_sep))
     for x, y in zip(jax.tree.leaves(ag_fus.state), jax.tree.leaves(ag_sep.state), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     if algo.startswith("so-"):
         assert ag_fus.labelled.size > 0  # D trained in the fused calls too
+        # the gate saw the same dangers (NaN on each episode's first step) and fired alike
+        np.testing.assert_array_equal(np.array(g_fus, float), np.array(g_sep, float))
+        assert any(f for f, _ in g_fus)
         for x, y in zip(jax.tree.leaves(ag_fus.dstate), jax.tree.leaves(ag_sep.dstate),
                         strict=True):
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
