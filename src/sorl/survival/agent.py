@@ -94,17 +94,19 @@ class SurvivalAgent(Agent):
                 return nxt, kc
             return dkey, dkey
 
-        def rate_prev(dparams: Any, prev_obs: jax.Array, prev_act: jax.Array) -> jax.Array:
-            """D of the previous pair (0 where the gate reads the proposal)."""
-            if not need_prev:
-                return jnp.float32(0)
-            return predict(dparams, prev_obs[None], prev_act[None])[0]
-
-        def rate_rest(
-            dparams: Any, obs: jax.Array, a: jax.Array, kc: jax.Array, d_prev: jax.Array
+        def rate(
+            dparams: Any,
+            obs: jax.Array,
+            a: jax.Array,
+            prev_obs: jax.Array,
+            prev_act: jax.Array,
+            kc: jax.Array,
         ) -> jax.Array:
             """[min-danger candidate, D of the previous pair, D of the proposal] in one vector:
             with the action, one device-to-host copy per step instead of four."""
+            d_prev = (
+                predict(dparams, prev_obs[None], prev_act[None])[0] if need_prev else jnp.float32(0)
+            )
             d_prop = predict(dparams, obs[None], a[None])[0] if need_prop else jnp.float32(0)
             a_min = (
                 avoidance.min_danger(lambda o, c: predict(dparams, o, c), obs, a, kc, k_cand, sigma)
@@ -112,16 +114,6 @@ class SurvivalAgent(Agent):
                 else a
             )
             return jnp.concatenate([a_min, d_prev[None], d_prop[None]])
-
-        def explore_rated(
-            actor: Any, dparams: Any, obs: jax.Array, explore_rest: list, key: jax.Array,
-            dkey: jax.Array, d_prev: jax.Array,
-        ) -> tuple[jax.Array, jax.Array, jax.Array]:
-            """The exploring action and its ratings (``d_prev`` rated already)."""
-            packed, key = explore_fn(actor, obs, *explore_rest, key)
-            dkey, kc = draw(dkey)
-            rated = rate_rest(dparams, obs, packed[: self.act_dim], kc, d_prev)
-            return jnp.concatenate([packed, rated]), key, dkey
 
         def so_explore(
             params: Any,
@@ -136,8 +128,10 @@ class SurvivalAgent(Agent):
             key: jax.Array,
             dkey: jax.Array,
         ) -> tuple[jax.Array, jax.Array, jax.Array]:
-            return explore_rated(params, dparams, obs, [noise, pull, rand_a, use_rand], key, dkey,
-                                 rate_prev(dparams, prev_obs, prev_act))
+            packed, key = explore_fn(params, obs, noise, pull, rand_a, use_rand, key)
+            dkey, kc = draw(dkey)
+            rated = rate(dparams, obs, packed[: self.act_dim], prev_obs, prev_act, kc)
+            return jnp.concatenate([packed, rated]), key, dkey
 
         def so_policy(
             params: Any,
@@ -149,34 +143,23 @@ class SurvivalAgent(Agent):
         ) -> tuple[jax.Array, jax.Array]:
             a = policy(params, obs[None])[0]
             dkey, kc = draw(dkey)
-            rated = rate_rest(dparams, obs, a, kc, rate_prev(dparams, prev_obs, prev_act))
-            return jnp.concatenate([a, a, rated]), dkey
+            return jnp.concatenate([a, a, rate(dparams, obs, a, prev_obs, prev_act, kc)]), dkey
 
         def so_update(
             state: Any, batch: dict, key: jax.Array, ds: Any, dbatch: dict
         ) -> tuple[Any, ...]:
-            ds, dl = dupdate(ds, dbatch)  # first: see below
-            ds, dl, state = jax.lax.optimization_barrier((ds, dl, state))
             state, m, key = update_fn(state, batch, key)
+            ds, dl = dupdate(ds, dbatch)
             return state, m, key, ds, dl
 
-        # In the update calls, D's work (its update, its rating of the previous pair) runs
-        # before the learner's update, while D's arrays are still in cache from the last step's
-        # rating: the learner's update, megabytes of parameters and moments, would evict them
-        # (issue 10: D's update then costs ~3x, cold). An optimization barrier fixes the order,
-        # which XLA otherwise picks; the values computed are the same.
         def so_update_explore(
             state: Any, batch: dict, key: jax.Array, ds: Any, dbatch: dict,
             explore_args: tuple, dkey: jax.Array,
         ) -> tuple[Any, ...]:
             """Both updates, then the next step's exploring action and ratings from the updated
             networks: the two calls of a step as one program."""
-            obs, prev_obs, prev_act, *rest = explore_args
-            ds, dl = dupdate(ds, dbatch)
-            d_prev = rate_prev(ds.params, prev_obs, prev_act)
-            ds, dl, d_prev, state = jax.lax.optimization_barrier((ds, dl, d_prev, state))
-            state, m, key = update_fn(state, batch, key)
-            packed, key, dkey = explore_rated(state.actor, ds.params, obs, rest, key, dkey, d_prev)
+            state, m, key, ds, dl = so_update(state, batch, key, ds, dbatch)
+            packed, key, dkey = so_explore(state.actor, ds.params, *explore_args, key, dkey)
             return state, m, key, ds, dl, packed, dkey
 
         def update_so_explore(
@@ -184,11 +167,8 @@ class SurvivalAgent(Agent):
             dkey: jax.Array,
         ) -> tuple[Any, ...]:
             """The base update (no labels for D yet), then the next step's exploring action."""
-            obs, prev_obs, prev_act, *rest = explore_args
-            d_prev = rate_prev(dparams, prev_obs, prev_act)
-            d_prev, state = jax.lax.optimization_barrier((d_prev, state))
             state, m, key = update_fn(state, batch, key)
-            packed, key, dkey = explore_rated(state.actor, dparams, obs, rest, key, dkey, d_prev)
+            packed, key, dkey = so_explore(state.actor, dparams, *explore_args, key, dkey)
             return state, m, key, packed, dkey
 
         self._so_explore = jax.jit(so_explore)
