@@ -82,3 +82,17 @@ def test_same_path_config_keeps_the_gate_shut_and_the_rest():
     assert {k: v for k, v in shut["survival"].items() if k != "min_terminations"} == {
         k: v for k, v in so["survival"].items() if k != "min_terminations"}
     assert so["survival"].get("min_terminations", 1) < 10  # the original is untouched
+
+
+def test_torcs_floor_bound() -> None:
+    from torcs_floor import bound
+
+    same = {"step_ms": 0.03, "reset_ms": 0.1}
+    assert bound(5.0, 0.0, same, same, 100, 100) == pytest.approx(1.0)
+    # 0.1 ms more update, 0.05 ms more a step, a 10 ms reset every 100 steps: 0.25 ms in all
+    torcs = {"step_ms": 0.08, "reset_ms": 10.1}
+    assert bound(5.0, 0.1, torcs, same, 100, 100) == pytest.approx(5.0 / 5.25)
+    # longer episodes spread the relaunch thinner
+    assert bound(5.0, 0.1, torcs, same, 1000, 100) > bound(5.0, 0.1, torcs, same, 100, 100)
+    with pytest.raises(ValueError, match="positive"):
+        bound(5.0, 0.1, torcs, same, 0, 100)
