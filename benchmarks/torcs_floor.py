@@ -2,8 +2,8 @@
 core: what ``torcs_over_pendulum`` (``grid_workers.py``) could reach if everything but the
 learner's update and the environment cost what it costs on the pendulum.
 
-Two differences are measured, in one process pinned to one core (the simulator inherits it, as a
-grid worker's does), each against its pendulum counterpart in the same run:
+Three things are measured, in one process pinned to one core (the simulator inherits it, as a
+grid worker's does), each TORCS figure against its pendulum counterpart in the same run:
 
 1. The learner's update (the confirmatory grid's DDPG: 300/600, batch 32, lineage critic) with
    TORCS's 29 observations and 3 actions, against 4 and 1; both with a step of their own
@@ -12,7 +12,6 @@ grid worker's does), each against its pendulum counterpart in the same run:
    as a check on whether the shape or its alignment costs.
 2. The environment alone, driven without a learner: the time a step takes (TORCS: the UDP round
    trip, the simulator, parsing, observation and reward) and a reset (TORCS: a relaunch).
-
 3. The two training loops themselves, as ``grid_workers.py`` steps them (the confirmatory grid's
    seed-0 DDPG on TORCS and its pendulum twin, ``--warm`` steps first), alternating in
    ``--rounds`` windows of ``--loop-steps``: the twin's step time ``T``, the episode lengths L,
