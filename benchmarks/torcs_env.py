@@ -1,5 +1,6 @@
 """Benchmark the real-TORCS env: steps/s (one instance, and two in a vector env) with the fixed
-proportional controller, and the cost of a reset (a TORCS relaunch).
+proportional controller, and the cost of a reset: the fork server's next race against a TORCS
+relaunch (``reset_fork_over_relaunch``).
 
     .venv/bin/python benchmarks/torcs_env.py [--steps N] [--resets N] [--out PATH]
 """
@@ -66,27 +67,30 @@ def vector(steps: int, n: int = 2, mode: str = "async") -> dict[str, float]:
     return {"envs": n, "mode": mode, "steps": k * n, "wall_s": wall, "steps_per_s": k * n / wall}
 
 
-def resets(count: int) -> dict[str, float]:
-    """Wall time of ``reset()`` after a short episode (kill + launch + handshake + first obs)."""
-    env = TorcsLaneKeepingEnv()
-    ms = []
+def resets(count: int) -> dict[str, dict[str, float]]:
+    """Wall time of ``reset()`` after a short episode, with the fork server (end the race,
+    handshake, fork, first obs) and with a relaunch (kill, launch, handshake, first obs), the
+    two alternating episode by episode. The first reset of each env (its launch) is left out."""
+    envs = {"fork": TorcsLaneKeepingEnv(), "relaunch": TorcsLaneKeepingEnv(fork_server=False)}
+    ms: dict[str, list[float]] = {k: [] for k in envs}
     try:
-        for _ in range(count):
-            t0 = time.perf_counter()
-            obs, _ = env.reset()
-            ms.append((time.perf_counter() - t0) * 1000)
-            for _ in range(10):
-                obs, *_ = env.step(pcontroller(obs))
+        for i in range(count + 1):
+            for k, env in envs.items():
+                t0 = time.perf_counter()
+                obs, _ = env.reset()
+                if i:
+                    ms[k].append((time.perf_counter() - t0) * 1000)
+                for _ in range(10):
+                    obs, *_ = env.step(pcontroller(obs))
     finally:
-        env.close()
-    ms.sort()
-    return {
-        "count": count,
-        "median_ms": statistics.median(ms),
-        "mean_ms": statistics.fmean(ms),
-        "p90_ms": ms[int(0.9 * (len(ms) - 1))],
-        "max_ms": ms[-1],
-    }
+        for env in envs.values():
+            env.close()
+    out: dict[str, dict[str, float]] = {}
+    for k, v in ms.items():
+        v.sort()
+        out[k] = {"count": count, "median_ms": statistics.median(v), "mean_ms": statistics.fmean(v),
+                  "p90_ms": v[int(0.9 * (len(v) - 1))], "max_ms": v[-1]}
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -100,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
         "single": single(args.steps),
         "vector2": vector(args.steps),
         "vector2_pipelined": vector(args.steps, mode="pipelined"),
-        "reset": resets(args.resets),
+        **dict(zip(("reset", "reset_relaunch"), resets(args.resets).values(), strict=True)),
         "machine": {
             "cpus": os.cpu_count(),
             "python": sys.version.split()[0],
@@ -109,17 +113,22 @@ def main(argv: list[str] | None = None) -> int:
             "loadavg_1min_after": os.getloadavg()[0],
         },
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n")
     s, v, r = result["single"], result["vector2"], result["reset"]
     vp = result["vector2_pipelined"]
     print(f"one env:      {s['steps_per_s']:8.0f} steps/s "
           f"({s['steps_per_s_incl_resets']:.0f} incl. {s['episodes_reset']} resets)")
     print(f"two envs:     {v['steps_per_s']:8.0f} steps/s total (AsyncVectorEnv)")
     print(f"two envs:     {vp['steps_per_s']:8.0f} steps/s total (pipelined, one process)")
+    rr = result["reset_relaunch"]
+    result["reset_fork_over_relaunch"] = r["median_ms"] / rr["median_ms"]
     print(f"reset:        {r['median_ms']:8.1f} ms median, p90 {r['p90_ms']:.1f} ms, "
-          f"max {r['max_ms']:.1f} ms")
+          f"max {r['max_ms']:.1f} ms (the fork server's next race)")
+    print(f"relaunch:     {rr['median_ms']:8.1f} ms median, p90 {rr['p90_ms']:.1f} ms, "
+          f"max {rr['max_ms']:.1f} ms (fork_server=False); fork / relaunch "
+          f"{result['reset_fork_over_relaunch']:.3f}")
     print(f"load average: {load0:.2f} before, {result['machine']['loadavg_1min_after']:.2f} after")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"written to {args.out}")
     return 0
 

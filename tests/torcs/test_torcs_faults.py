@@ -9,7 +9,7 @@ import socket
 import time
 
 import pytest
-from test_torcs_real import torcs_pids
+from test_torcs_real import alive, torcs_pids
 
 from sorl.envs.torcs.controllers import pcontroller
 from sorl.envs.torcs.env import TorcsLaneKeepingEnv
@@ -45,6 +45,30 @@ def kill_after_launch(env: TorcsLaneKeepingEnv, k: int) -> list[int]:
     return killed
 
 
+def kill_after_next_race(env: TorcsLaneKeepingEnv, k: int) -> list[int]:
+    """The same for the fork server's races: kill -9 each new race right after its handshake."""
+    real = env._launcher.next_race
+    killed: list[int] = []
+
+    def next_race(client):  # type: ignore[no-untyped-def]
+        ok = real(client)
+        if ok and len(killed) < k:
+            race = env._launcher.process.race
+            os.kill(race, signal.SIGKILL)
+            while alive(race):
+                time.sleep(0.001)
+            killed.append(race)
+            with socket.fromfd(client.fileno(), socket.AF_INET, socket.SOCK_DGRAM) as sock:
+                sock.setblocking(False)
+                with contextlib.suppress(BlockingIOError, ConnectionRefusedError):
+                    while True:
+                        sock.recv(65536)
+        return ok
+
+    env._launcher.next_race = next_race
+    return killed
+
+
 def test_death_before_the_first_observation_is_relaunched() -> None:
     env = TorcsLaneKeepingEnv(max_episode_steps=200, reset_attempts=3)
     try:
@@ -54,9 +78,15 @@ def test_death_before_the_first_observation_is_relaunched() -> None:
         for _ in range(50):
             _, _, term, trunc, info = env.step(pcontroller(info["sensors"]))
             assert not term and not trunc
-        kill_after_launch(env, 1)  # and at a later reset
-        env.reset()
-        assert env.sim_failures == 3
+        # and at a later reset, where the fork server's race dies: a relaunch
+        launches = env._launcher.launches
+        raced = kill_after_next_race(env, 1)
+        _, info = env.reset()
+        assert len(raced) == 1 and env.sim_failures == 3
+        assert env._launcher.launches == launches + 1
+        for _ in range(20):
+            _, _, term, trunc, info = env.step(pcontroller(info["sensors"]))
+            assert not term and not trunc
     finally:
         env.close()
     assert not torcs_pids()
@@ -98,7 +128,7 @@ def test_a_foreign_init_mid_race_does_not_take_over() -> None:
         proc = env._proc
         assert env._client.request_restart(timeout=2.0) == "***restart***"  # ends the race
         deadline = time.monotonic() + 10
-        while proc.alive() and time.monotonic() < deadline:
+        while proc.racing() and time.monotonic() < deadline:  # the race (a forked one) exits
             time.sleep(0.05)
         summary = [ln for ln in proc.output().splitlines() if "foreign" in ln]
         assert summary and int(summary[-1].split(", ")[-1].split()[0]) >= 6, summary

@@ -146,6 +146,66 @@ def test_episodes_leave_nothing_behind_and_memory_is_flat() -> None:
     assert np.median(resets) < 200
 
 
+def _episodes(env: TorcsLaneKeepingEnv, n: int = 120) -> list[np.ndarray]:
+    """Three episodes, the middle one with other actions (full throttle, steering right), each as
+    its observations and rewards end to end."""
+    out = []
+    for e in range(3):
+        obs, info = env.reset()
+        seq = [obs]
+        for _ in range(n):
+            a = pcontroller(info["sensors"]) if e != 1 else np.array([0.3, 1.0, 0.0], np.float32)
+            obs, r, term, trunc, info = env.step(a)
+            seq += [obs, np.array([r], np.float32)]
+            if term or trunc:
+                break
+        out.append(np.concatenate(seq))
+    return out
+
+
+def test_forked_races_are_fresh_launches() -> None:
+    """The fork server's races replay a fresh launch's bit for bit, whatever ran before them."""
+    fresh, forked = TorcsLaneKeepingEnv(fork_server=False), TorcsLaneKeepingEnv()
+    try:
+        want = _episodes(fresh)
+        got = _episodes(forked)
+        assert fresh._launcher.launches == 3 and fresh._launcher.races == 0
+        assert forked._launcher.launches == 1 and forked._launcher.races == 2
+        race, server = forked.pid, forked._proc.pid
+        ours = torcs_pids()
+        assert race != server and server in ours and race not in ours  # the server's child
+        assert alive(race)
+    finally:
+        fresh.close()
+        forked.close()
+    for w, g in zip(want, got, strict=True):
+        np.testing.assert_array_equal(g, w)
+    assert not np.array_equal(want[1], want[0])  # the middle episode did drive otherwise
+    np.testing.assert_array_equal(want[2], want[0])  # and left nothing to the next
+    assert not alive(race) and not torcs_pids()
+
+
+def test_killed_fork_server_takes_its_race_and_is_relaunched() -> None:
+    env = TorcsLaneKeepingEnv()
+    try:
+        drive(env, 20)
+        _, info = env.reset()  # a forked race
+        race = env.pid
+        os.kill(env._proc.pid, signal.SIGKILL)
+        deadline = time.monotonic() + 2.0
+        while alive(race) and time.monotonic() < deadline:  # its parent-death signal
+            time.sleep(0.01)
+        assert not alive(race)
+        _obs, _r, term, trunc, info = env.step(pcontroller(info["sensors"]))
+        assert trunc and not term and info["sim_failure"] == "process_died"
+        infos, last = drive(env, 50)
+        assert len(infos) == 50 and last["termination"] is None
+        assert env._launcher.launches == 2
+    finally:
+        env.close()
+    assert not torcs_pids()
+
+
 def test_two_envs_side_by_side_are_identical() -> None:
     a, b = TorcsLaneKeepingEnv(), TorcsLaneKeepingEnv()
     try:

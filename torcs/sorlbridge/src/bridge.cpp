@@ -8,10 +8,22 @@
 // main(), so torcs-bin exits on its own. This is used for meta 1, for a client that stopped
 // answering, and for a missing handshake; TORCS ends the race itself on laps done, damage, or the
 // lap time limit.
+//
+// Fork server (SORL_BRIDGE_FORK=1): the process that TORCS launched answers each handshake in
+// cb_new_race, then forks; the child drives the race, and the parent waits for it to end and
+// serves the next handshake. Every race starts from a copy of the same process, just after the
+// track, the car and the robot were loaded and just before the physics starts: the state a fresh
+// launch reaches at that point, without the ~15 ms launch (issue 10). meta 1 ends a forked race
+// at once (_exit): nothing of it is kept.
 #include <cerrno>
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
+
+#include <signal.h>
+#include <sys/prctl.h>
+#include <sys/wait.h>
+#include <unistd.h>
 
 #include <car.h>
 #include <raceman.h>
@@ -58,7 +70,10 @@ struct Bridge {
     int port = 3001;
     int timeout_ms = 10000;
     int max_timeouts = 3;
+    bool fork_server = false;
+    pid_t launcher = 0;  // the process that launched TORCS
     // state
+    bool forked_race = false;  // this process is a race forked by the fork server
     sorl::Link link;
     tTrack* track = nullptr;
     Race race;
@@ -68,6 +83,15 @@ struct Bridge {
 };
 
 Bridge* g = nullptr;
+
+void print_counters() {
+    const sorl::Counters& c = g->link.counters();
+    if (g->link.is_open())
+        std::fprintf(stderr,
+                     "sorlbridge: port %d: %ld steps, %ld timeouts, %ld garbled, %ld late, "
+                     "%ld foreign\n",
+                     g->port, g->race.step, g->timeouts, c.garbled, c.late, c.foreign);
+}
 
 void end_race(tCarElt* car, const char* why) {
     if (!g->race.ended && why) std::fprintf(stderr, "sorlbridge: ending the race: %s\n", why);
@@ -104,6 +128,8 @@ void cb_new_track(int /*index*/, tTrack* track, void* /*carHandle*/, void** carP
     g->port = static_cast<int>(env_long("SORL_BRIDGE_PORT", 3001, 1, 65535));
     g->timeout_ms = static_cast<int>(env_long("SORL_BRIDGE_TIMEOUT_MS", 10000, 1, 86400000));
     g->max_timeouts = static_cast<int>(env_long("SORL_BRIDGE_MAX_TIMEOUTS", 3, 0, 1000000000));
+    g->fork_server = env_long("SORL_BRIDGE_FORK", 0, 0, 1) == 1;
+    g->launcher = getppid();
     int err = g->link.open(g->port, g->timeout_ms);
     if (err == EADDRINUSE) {
         std::fprintf(stderr, "sorlbridge: port %d in use\n", g->port);
@@ -118,8 +144,48 @@ void cb_new_track(int /*index*/, tTrack* track, void* /*carHandle*/, void** carP
     }
 }
 
+// The fork server's loop. Returns in a forked race once its client has identified, or in this
+// process when fork() fails (that race then runs here, as without the server).
+void serve_races() {
+    const pid_t server = getpid();
+    // The server dies with the process that launched it (the launcher also asks for this where
+    // setpriv exists), or it would wait for clients forever.
+    prctl(PR_SET_PDEATHSIG, SIGKILL);
+    if (getppid() != g->launcher) _exit(0);
+    for (;;) {
+        g->race = Race{};
+        // No client is no reason to end: the next episode may come after an evaluation or a
+        // checkpoint.
+        for (;;) {
+            const long t0 = sorl::monotonic_ms();
+            if (g->link.wait_for_client(&g->race.client)) break;
+            if (sorl::monotonic_ms() - t0 < 5) usleep(5000);  // a socket error: do not spin
+        }
+        std::fflush(nullptr);  // the child must not write the parent's buffered output again
+        const pid_t pid = fork();
+        if (pid == 0) {
+            prctl(PR_SET_PDEATHSIG, SIGKILL);  // a race dies with its server
+            if (getppid() != server) _exit(0);  // the server died before that took effect
+            g->forked_race = true;
+            return;
+        }
+        if (pid < 0) {
+            std::fprintf(stderr, "sorlbridge: fork failed (%s): this race runs unforked\n",
+                         std::strerror(errno));
+            return;
+        }
+        int status = 0;
+        while (waitpid(pid, &status, 0) < 0 && errno == EINTR) {
+        }
+    }
+}
+
 void cb_new_race(int /*index*/, tCarElt* /*car*/, tSituation* /*s*/) {
     g->race = Race{};
+    if (g->fork_server) {
+        serve_races();
+        return;
+    }
     if (!g->link.wait_for_client(&g->race.client))
         std::fprintf(stderr, "sorlbridge: no client identified on port %d within %d ms\n",
                      g->port, g->timeout_ms);
@@ -154,6 +220,11 @@ void cb_drive(int /*index*/, tCarElt* car, tSituation* s) {
     if (r.act.meta == 1) {
         g->link.send_text("***restart***");
         r.restart_sent = true;
+        if (g->forked_race) {  // a copy: no results or shutdown of its own to run
+            print_counters();
+            std::fflush(nullptr);
+            _exit(0);
+        }
         end_race(car, nullptr);
         return;
     }
@@ -172,12 +243,7 @@ int cb_pit_cmd(int /*index*/, tCarElt* /*car*/, tSituation* /*s*/) { return ROB_
 void cb_shutdown(int /*index*/) {
     if (!g) return;
     if (g->race.client.identified && !g->race.restart_sent) g->link.send_text("***shutdown***");
-    const sorl::Counters& c = g->link.counters();
-    if (g->link.is_open())
-        std::fprintf(stderr,
-                     "sorlbridge: port %d: %ld steps, %ld timeouts, %ld garbled, %ld late, "
-                     "%ld foreign\n",
-                     g->port, g->race.step, g->timeouts, c.garbled, c.late, c.foreign);
+    print_counters();
     g->link.close();
     g->race.client.identified = false;
 }

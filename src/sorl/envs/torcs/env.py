@@ -1,10 +1,13 @@
 """``TorcsLaneKeepingEnv``: lane keeping in the real TORCS simulator, through sorlbridge.
 
-One TORCS process per episode: ``reset`` (re)launches ``torcs-bin`` on the instance's own UDP
-port (~20-35 ms), every ``step`` is one UDP request/reply with the robot (0.02 s of simulated
-time; 0.022 s after the start countdown, see docs/torcs.md). A dead or silent simulator is detected
-within ``sim_timeout_s``, killed, and reported as a truncation with ``info["sim_failure"]``;
-one that dies before the first observation of an episode is relaunched by ``reset`` itself.
+One TORCS race per episode: the first ``reset`` launches ``torcs-bin`` on the instance's own UDP
+port (~15-35 ms); its robot then serves races as a fork server, so that each later ``reset`` ends
+the race and starts the next from a copy of the launched process at the start of its race (~1
+ms; ``fork_server=False`` relaunches instead). Every ``step`` is one UDP request/reply with the
+robot (0.02 s of simulated time; 0.022 s after the start countdown, see docs/torcs.md). A dead
+or silent simulator is detected within ``sim_timeout_s``, killed, and reported as a truncation
+with ``info["sim_failure"]``; one that dies before the first observation of an episode is
+relaunched by ``reset`` itself.
 """
 
 from __future__ import annotations
@@ -109,6 +112,9 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
         angles: the 19 range-finder angles (degrees) sent in the handshake.
         info_sensors: put the raw sensors in ``info["sensors"]`` at every step (False saves
             the vector envs the cost of batching them).
+        fork_server: start each race after the first from a fork of the launched TORCS, made
+            at the start of its race, instead of relaunching (~1 ms against ~15 ms; the same
+            episodes bit for bit, docs/torcs.md). A failure falls back to a relaunch.
     """
 
     metadata = {"render_modes": []}  # noqa: RUF012 -- Gymnasium's convention
@@ -134,6 +140,7 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
         server: str | None = None,
         angles: tuple[float, ...] = DEFAULT_ANGLES,
         info_sensors: bool = True,
+        fork_server: bool = True,
     ) -> None:
         if reward not in REWARDS:
             raise ValueError(f"reward must be one of {REWARDS}, not {reward!r}")
@@ -185,6 +192,7 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
             self._launcher = TorcsLauncher(
                 track, port=port, reply_timeout_ms=reply_timeout_ms,
                 max_timeouts=max_robot_timeouts, fuel=fuel, damage=damage, angles=self.angles,
+                fork_server=fork_server,
             )  # fmt: skip
             self._robot_gear = bool(autogear)
         self.track = track
@@ -212,8 +220,11 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
 
     @property
     def pid(self) -> int | None:
-        """PID of the running torcs-bin (None between episodes or with an external server)."""
-        return None if self._proc is None or not self._proc.alive() else int(self._proc.pid)
+        """PID of the torcs-bin running the race (the forked race under the fork server; None
+        between episodes or with an external server)."""
+        if self._proc is None or not self._proc.racing():
+            return None
+        return int(self._proc.driver_pid)
 
     def _observe(self, s: dict[str, Any]) -> np.ndarray:
         raw = [s["angle"], *s["track"], s["trackPos"], s["speedX"], s["speedY"], s["speedZ"]]
@@ -232,7 +243,7 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
                 return self._client.recv_obs(0.1)
             except ScrTimeout:
                 pass
-            if self._proc is not None and not self._proc.alive():
+            if self._proc is not None and not self._proc.racing():
                 raise _SimFailure("process_died")
             now = time.monotonic()
             if now >= deadline:
@@ -291,9 +302,22 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
         return self._obs, {"sensors": s, "reset_ms": self.last_reset_ms, "port": self.port}
 
     def _launch_first_obs(self) -> dict[str, Any]:
+        reasons = []
+        # The fork server's next race, where it has one: the state of a fresh launch, without
+        # the launch. Anything unexpected there falls back to a relaunch.
+        if self._client is not None and self._launcher.next_race(self._client):
+            try:
+                return self._recv()
+            except (_SimFailure, ScrClosed) as exc:
+                reason = exc.reason if isinstance(exc, _SimFailure) else "race_ended"
+                reasons.append(reason)
+                self.sim_failures += 1
+                log.warning(
+                    "TORCS %s before the first observation of a forked race on port %d "
+                    "(relaunching): %s", reason, self.port, self._proc.output(600),
+                )  # fmt: skip
         # A death between the handshake and the first observation is the same accident as one
         # during a step (the simulator was killed or crashed): relaunch, a bounded number of times.
-        reasons = []
         for _ in range(self.reset_attempts):
             self._kill()
             self._proc, self._client = self._launcher.launch()
@@ -375,6 +399,8 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
             output = self._proc.output(600) if self._proc is not None else ""
             if self._proc is not None and not self._proc.alive():
                 output = f"exit status {self._proc.proc.returncode}; " + output
+            elif self._proc is not None and not self._proc.racing():
+                output = "the forked race died; " + output
             log.warning(
                 "TORCS %s on port %d (relaunching on reset): %s", exc.reason, self.port, output
             )

@@ -16,6 +16,7 @@ import socket
 import subprocess
 import tempfile
 import threading
+import time
 import weakref
 from dataclasses import dataclass
 from pathlib import Path
@@ -286,6 +287,19 @@ def release_port(port: int) -> None:
 
 
 # -- processes --------------------------------------------------------------------------------
+def _pid_exists(pid: int) -> bool:
+    """True while ``pid`` exists and is not a zombie."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_bytes()
+    except OSError:
+        return False
+    return stat[stat.rindex(b")") + 2 : stat.rindex(b")") + 3] != b"Z"
+
+
+#: The kernel lists a process's children (needed to find the fork server's races).
+_CHILDREN_LISTED = Path(f"/proc/{os.getpid()}/task/{os.getpid()}/children").exists()
+
+
 def live_processes() -> list[int]:
     """PIDs of torcs-bin (and Xvfb) processes started by this Python process and still running."""
     return procs.live_pids()
@@ -309,6 +323,7 @@ class TorcsProcess:
     ) -> None:
         self.port = port
         self.log_path = log_path
+        self.race: int | None = None  #: pid of the race forked by the fork server, if any
         cmd = [
             str(install.binary),
             "-l", str(local_dir),
@@ -343,6 +358,32 @@ class TorcsProcess:
         """True while the process runs."""
         return self.proc.poll() is None
 
+    @property
+    def driver_pid(self) -> int:
+        """The process driving the current race: the forked race under a fork server."""
+        return self.race if self.race is not None else self.pid
+
+    def racing(self) -> bool:
+        """True while the process runs and, under a fork server, its current race too."""
+        return self.alive() and (self.race is None or _pid_exists(self.race))
+
+    def find_race(self, exclude: int | None = None, timeout: float = 1.0) -> int | None:
+        """The fork server's race child other than ``exclude``, waiting up to ``timeout`` s for
+        the fork; None if none appears."""
+        children = Path(f"/proc/{self.pid}/task/{self.pid}/children")
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                pids = [int(x) for x in children.read_text().split()]
+            except (OSError, ValueError):
+                pids = []
+            found = [p for p in pids if p != exclude]
+            if found:
+                return found[-1]
+            if time.monotonic() >= deadline or not self.alive():
+                return None
+            time.sleep(0.0002)
+
     def kill(self) -> None:
         """Kill and reap the process (idempotent)."""
         self._finalizer()
@@ -373,6 +414,10 @@ class TorcsLauncher:
         fuel, damage: keep TORCS's fuel consumption / damage on.
         handshake_timeout: seconds to wait for ``***identified***`` per attempt.
         attempts: launches to try before giving up.
+        fork_server: run the robot as a fork server (``SORL_BRIDGE_FORK``): each race after
+            the first is a copy of the launched process forked at the start of its race, the
+            state a fresh launch reaches there, so :meth:`next_race` replaces a relaunch.
+            Needs ``/proc/PID/task/TID/children`` (Linux); off where that is missing.
     """
 
     def __init__(
@@ -388,8 +433,11 @@ class TorcsLauncher:
         attempts: int = 3,
         install: TorcsInstall | None = None,
         angles: tuple[float, ...] = DEFAULT_ANGLES,
+        fork_server: bool = True,
     ) -> None:
         self.install = install or find_install()
+        self.fork_server = bool(fork_server) and _CHILDREN_LISTED
+        self.races = 0  #: races started by the fork server (each saves a launch)
         self.track = track if isinstance(track, TrackInfo) else resolve_track(track)
         self.fixed_port = port
         self.reply_timeout_ms = reply_timeout_ms
@@ -421,9 +469,11 @@ class TorcsLauncher:
         self.stop()
         errors, reasons = [], []
         for attempt in range(self.attempts):
+            extra = {"SORL_BRIDGE_MAX_TIMEOUTS": str(int(self.max_timeouts)),
+                     "SORL_BRIDGE_FORK": "1" if self.fork_server else "0"}
             proc = TorcsProcess(
                 self.install, self.race_file, self.local, self.port, self.reply_timeout_ms,
-                self._tmp / "torcs.log", {"SORL_BRIDGE_MAX_TIMEOUTS": str(int(self.max_timeouts))},
+                self._tmp / "torcs.log", extra,
             )  # fmt: skip
             client = ScrClient(self.port, angles=self.angles)
             try:
@@ -444,6 +494,17 @@ class TorcsLauncher:
                     self.port = free_port(exclude={old})
                     release_port(old)
                 continue
+            if self.fork_server:
+                proc.race = proc.find_race()
+                if proc.race is None:  # the server did not fork: a failed launch
+                    client.close()
+                    out = proc.output()
+                    proc.kill()
+                    errors.append(f"attempt {attempt + 1} on port {self.port}: no race forked"
+                                  f"\n{out}")
+                    reasons.append(f"port {self.port}: no race forked")
+                    self.failed_launches += 1
+                    continue
             self.launches += 1
             self.process = proc
             return proc, client
@@ -452,6 +513,31 @@ class TorcsLauncher:
             f"TORCS did not start in {self.attempts} attempts ({'; '.join(reasons)}); check the "
             f"install with sorl torcs check, or {INSTALL_HINT}\n" + "\n".join(errors)
         )
+
+    def next_race(self, client: ScrClient) -> bool:
+        """Under a fork server: end the current race (``meta 1``) and have the server fork the
+        next one, identified with ``client``. False when that is not possible (no server, it or
+        the race did not cooperate): the caller then relaunches."""
+        proc = self.process
+        if not self.fork_server or proc is None or proc.race is None or not proc.alive():
+            return False
+        old = proc.race
+        if _pid_exists(old):
+            client.request_restart(timeout=0.5)
+        deadline = time.monotonic() + 1.0
+        while _pid_exists(old):  # the server reaps it as it exits
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.0002)
+        try:
+            client.handshake(self.handshake_timeout, alive=proc.alive)
+        except ScrTimeout:
+            return False
+        proc.race = proc.find_race(exclude=old)
+        if proc.race is None:
+            return False
+        self.races += 1
+        return True
 
     def stop(self) -> None:
         """Kill the running race (if any) and wipe its results."""
