@@ -2,7 +2,7 @@
 
 One TORCS race per episode: the first ``reset`` launches ``torcs-bin`` on the instance's own UDP
 port (~15-35 ms); its robot then serves races as a fork server, so that each later ``reset`` ends
-the race and starts the next from a copy of the launched process at the start of its race (~1
+the race and starts the next from a copy of the launched process at the start of its race (~2
 ms; ``fork_server=False`` relaunches instead). Every ``step`` is one UDP request/reply with the
 robot (0.02 s of simulated time; 0.022 s after the start countdown, see docs/torcs.md). A dead
 or silent simulator is detected within ``sim_timeout_s``, killed, and reported as a truncation
@@ -113,7 +113,7 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
         info_sensors: put the raw sensors in ``info["sensors"]`` at every step (False saves
             the vector envs the cost of batching them).
         fork_server: start each race after the first from a fork of the launched TORCS, made
-            at the start of its race, instead of relaunching (~1 ms against ~15 ms; the same
+            at the start of its race, instead of relaunching (~2 ms against ~13-15 ms; the same
             episodes bit for bit, docs/torcs.md). A failure falls back to a relaunch.
     """
 
