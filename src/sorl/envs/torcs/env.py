@@ -301,38 +301,37 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
         self.episodes += 1
         return self._obs, {"sensors": s, "reset_ms": self.last_reset_ms, "port": self.port}
 
+    def _first_obs(self, reasons: list[str], what: str) -> dict[str, Any] | None:
+        """The first observation of the race just started, or None after counting and logging
+        a simulator failure (its reason appended to ``reasons``; ``what`` names the race)."""
+        try:
+            return self._recv()
+        except (_SimFailure, ScrClosed) as exc:
+            reason = exc.reason if isinstance(exc, _SimFailure) else "race_ended"
+            reasons.append(reason)
+            self.sim_failures += 1
+            output = self._proc.output(600) if self._proc is not None else ""
+            log.warning(
+                "TORCS %s before the first observation of %s on port %d (relaunching): %s",
+                reason, what, self.port, output,
+            )  # fmt: skip
+            return None
+
     def _launch_first_obs(self) -> dict[str, Any]:
-        reasons = []
+        reasons: list[str] = []
         # The fork server's next race, where it has one: the state of a fresh launch, without
         # the launch. Anything unexpected there falls back to a relaunch.
-        if self._client is not None and self._launcher.next_race(self._client):
-            try:
-                return self._recv()
-            except (_SimFailure, ScrClosed) as exc:
-                reason = exc.reason if isinstance(exc, _SimFailure) else "race_ended"
-                reasons.append(reason)
-                self.sim_failures += 1
-                log.warning(
-                    "TORCS %s before the first observation of a forked race on port %d "
-                    "(relaunching): %s", reason, self.port, self._proc.output(600),
-                )  # fmt: skip
+        forked = self._client is not None and self._launcher.next_race(self._client)
+        if forked and (s := self._first_obs(reasons, "a forked race")) is not None:
+            return s
         # A death between the handshake and the first observation is the same accident as one
         # during a step (the simulator was killed or crashed): relaunch, a bounded number of times.
         for _ in range(self.reset_attempts):
             self._kill()
             self._proc, self._client = self._launcher.launch()
-            try:
-                return self._recv()
-            except (_SimFailure, ScrClosed) as exc:
-                reason = exc.reason if isinstance(exc, _SimFailure) else "race_ended"
-                reasons.append(reason)
-                self.sim_failures += 1
-                output = self._proc.output(600) if self._proc is not None else ""
-                log.warning(
-                    "TORCS %s before the first observation on port %d (relaunching): %s",
-                    reason, self.port, output,
-                )  # fmt: skip
-                self._kill()
+            if (s := self._first_obs(reasons, "a launched race")) is not None:
+                return s
+            self._kill()
         raise SimulatorError(
             f"TORCS sent no first observation in {self.reset_attempts} launches "
             f"({', '.join(reasons)}); see the TORCS output logged above, or raise reset_attempts"
