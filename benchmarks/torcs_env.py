@@ -67,10 +67,11 @@ def vector(steps: int, n: int = 2, mode: str = "async") -> dict[str, float]:
     return {"envs": n, "mode": mode, "steps": k * n, "wall_s": wall, "steps_per_s": k * n / wall}
 
 
-def resets(count: int) -> dict[str, dict[str, float]]:
+def resets(count: int) -> tuple[dict[str, float], dict[str, float]]:
     """Wall time of ``reset()`` after a short episode, with the fork server (end the race,
     handshake, fork, first obs) and with a relaunch (kill, launch, handshake, first obs), the
-    two alternating episode by episode. The first reset of each env (its launch) is left out."""
+    two alternating episode by episode; (fork, relaunch). The first reset of each env (its
+    launch) is left out."""
     envs = {"fork": TorcsLaneKeepingEnv(), "relaunch": TorcsLaneKeepingEnv(fork_server=False)}
     ms: dict[str, list[float]] = {k: [] for k in envs}
     try:
@@ -85,12 +86,12 @@ def resets(count: int) -> dict[str, dict[str, float]]:
     finally:
         for env in envs.values():
             env.close()
-    out: dict[str, dict[str, float]] = {}
-    for k, v in ms.items():
-        v.sort()
-        out[k] = {"count": count, "median_ms": statistics.median(v), "mean_ms": statistics.fmean(v),
-                  "p90_ms": v[int(0.9 * (len(v) - 1))], "max_ms": v[-1]}
-    return out
+    def summary(v: list[float]) -> dict[str, float]:
+        v = sorted(v)
+        return {"count": count, "median_ms": statistics.median(v), "mean_ms": statistics.fmean(v),
+                "p90_ms": v[int(0.9 * (len(v) - 1))], "max_ms": v[-1]}
+
+    return summary(ms["fork"]), summary(ms["relaunch"])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -100,11 +101,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("benchmarks/out/torcs_env.json"))
     args = ap.parse_args(argv)
     load0 = os.getloadavg()[0]
+    one, two, piped = single(args.steps), vector(args.steps), vector(args.steps, mode="pipelined")
+    fork, relaunch = resets(args.resets)
     result = {
-        "single": single(args.steps),
-        "vector2": vector(args.steps),
-        "vector2_pipelined": vector(args.steps, mode="pipelined"),
-        **dict(zip(("reset", "reset_relaunch"), resets(args.resets).values(), strict=True)),
+        "single": one,
+        "vector2": two,
+        "vector2_pipelined": piped,
+        "reset": fork,
+        "reset_relaunch": relaunch,
         "machine": {
             "cpus": os.cpu_count(),
             "python": sys.version.split()[0],

@@ -20,6 +20,15 @@ pytestmark = pytest.mark.torcs
 INIT = b"SCR(init -90 -75 -60 -45 -30 -20 -15 -10 -5 0 5 10 15 20 30 45 60 75 90)"
 
 
+def _drain(client) -> None:  # type: ignore[no-untyped-def]
+    """Drop whatever the robot already sent ``client``."""
+    with socket.fromfd(client.fileno(), socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.setblocking(False)
+        with contextlib.suppress(BlockingIOError, ConnectionRefusedError):
+            while True:
+                sock.recv(65536)
+
+
 def kill_after_launch(env: TorcsLaneKeepingEnv, k: int) -> list[int]:
     """Make the env's launcher kill -9 each new TORCS right after the handshake, ``k`` times:
     the simulator dies between the handshake and the first observation."""
@@ -34,11 +43,7 @@ def kill_after_launch(env: TorcsLaneKeepingEnv, k: int) -> list[int]:
             killed.append(proc.pid)
             # The robot may have sent the first observation already; drop it, as if it had
             # died just before (the window of the issue: ~1 ms of a ~15 ms reset).
-            with socket.fromfd(client.fileno(), socket.AF_INET, socket.SOCK_DGRAM) as sock:
-                sock.setblocking(False)
-                with contextlib.suppress(BlockingIOError, ConnectionRefusedError):
-                    while True:
-                        sock.recv(65536)
+            _drain(client)
         return proc, client
 
     env._launcher.launch = launch
@@ -58,11 +63,7 @@ def kill_after_next_race(env: TorcsLaneKeepingEnv, k: int) -> list[int]:
             while alive(race):
                 time.sleep(0.001)
             killed.append(race)
-            with socket.fromfd(client.fileno(), socket.AF_INET, socket.SOCK_DGRAM) as sock:
-                sock.setblocking(False)
-                with contextlib.suppress(BlockingIOError, ConnectionRefusedError):
-                    while True:
-                        sock.recv(65536)
+            _drain(client)
         return ok
 
     env._launcher.next_race = next_race

@@ -468,43 +468,38 @@ class TorcsLauncher:
         """
         self.stop()
         errors, reasons = [], []
+        extra = {"SORL_BRIDGE_MAX_TIMEOUTS": str(int(self.max_timeouts)),
+                 "SORL_BRIDGE_FORK": "1" if self.fork_server else "0"}
         for attempt in range(self.attempts):
-            extra = {"SORL_BRIDGE_MAX_TIMEOUTS": str(int(self.max_timeouts)),
-                     "SORL_BRIDGE_FORK": "1" if self.fork_server else "0"}
             proc = TorcsProcess(
                 self.install, self.race_file, self.local, self.port, self.reply_timeout_ms,
                 self._tmp / "torcs.log", extra,
             )  # fmt: skip
             client = ScrClient(self.port, angles=self.angles)
+            reason, no_handshake = None, False
             try:
                 client.handshake(self.handshake_timeout, alive=proc.alive)
             except ScrTimeout as exc:
+                reason, no_handshake = str(exc), True
+            else:
+                proc.race = proc.find_race() if self.fork_server else None
+                if self.fork_server and proc.race is None:
+                    reason = "no race forked"
+            if reason is not None:
                 client.close()
                 proc.kill()
                 out = proc.output()
-                reason = str(exc)
                 if proc.proc.returncode == 2:  # sorlbridge: port in use / cannot bind
                     reason = f"port {self.port} in use"
                 errors.append(f"attempt {attempt + 1} on port {self.port}: {reason}\n{out}")
                 reasons.append(f"port {self.port}: {reason}")
                 self.failed_launches += 1
                 log.warning("TORCS launch failed on port %d: %s", self.port, reason)
-                if self.fixed_port is None:  # the port may be taken: move on
+                if no_handshake and self.fixed_port is None:  # the port may be taken: move on
                     old = self.port
                     self.port = free_port(exclude={old})
                     release_port(old)
                 continue
-            if self.fork_server:
-                proc.race = proc.find_race()
-                if proc.race is None:  # the server did not fork: a failed launch
-                    client.close()
-                    out = proc.output()
-                    proc.kill()
-                    errors.append(f"attempt {attempt + 1} on port {self.port}: no race forked"
-                                  f"\n{out}")
-                    reasons.append(f"port {self.port}: no race forked")
-                    self.failed_launches += 1
-                    continue
             self.launches += 1
             self.process = proc
             return proc, client
