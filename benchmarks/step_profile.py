@@ -140,7 +140,7 @@ def device_shares(agent: Any, reps: int = 200) -> dict[str, float]:
 
     def so_act() -> Any:
         return agent._so_explore(agent.state.actor, agent.dstate.params, obs, po, pa, z, z, z,
-                                 False, agent.key, agent.dkey)
+                                 False, agent.key, agent._dkey_in())
 
     if not agent.labelled.size:
         return {}
@@ -156,7 +156,7 @@ def device_shares(agent: Any, reps: int = 200) -> dict[str, float]:
 
     def so_upd() -> Any:
         nonlocal st, ds
-        st, _m, _, ds, _ = agent._so_update(st, batch, agent.key, ds, dbatch)
+        st, _m, _, ds, _ = agent._so_update(st, batch, agent.key, ds, *dbatch)
         return st
 
     t = defaultdict(float)

@@ -235,3 +235,29 @@ def test_labelled_buffer_extend_is_pair_by_pair_in_order():
             np.testing.assert_array_equal(getattr(buf, k), v.astype(np.float32))
     with pytest.raises(ValueError, match="one of each per pair"):
         buf.extend(np.zeros((2, 2), np.float32), np.zeros((3, 1), np.float32), np.zeros(2))
+
+
+def test_device_rows_are_the_labelled_buffer_on_the_device():
+    """D's minibatch gathered on the device is the host gather, bit for bit: across wraps,
+    episodes longer than a write chunk and than the ring, and after a checkpoint's load."""
+    from sorl.replay import DeviceRows, LabelledBuffer
+
+    rng = np.random.default_rng(1)
+    buf = LabelledBuffer(300, 3, 2)
+    dev = DeviceRows(buf)
+    for n in (5, 260, 0, 400, 7):  # one chunk; two chunks and a wrap; longer than the ring
+        o, a = rng.standard_normal((n, 3)), rng.standard_normal((n, 2))
+        pos = buf.extend(o.astype(np.float32), a.astype(np.float32),
+                         rng.uniform(0, 1, n).astype(np.float32))
+        assert len(pos) == min(n, buf.capacity)
+        dev.write(buf, pos)
+        np.testing.assert_array_equal(np.asarray(dev.rows), buf.rows(np.arange(buf.capacity)))
+    idx = rng.integers(0, buf.size, 64).astype(np.int32)
+    got, want = jax.jit(dev.split)(dev.rows, idx), buf.gather(idx)
+    for k in ("obs", "act", "label"):
+        np.testing.assert_array_equal(np.asarray(got[k]), want[k])
+    again = LabelledBuffer(300, 3, 2)
+    again.load_state_dict(buf.state_dict())
+    loaded = DeviceRows(again)
+    loaded.load(again)
+    np.testing.assert_array_equal(np.asarray(loaded.rows), np.asarray(dev.rows))

@@ -1,9 +1,12 @@
-"""Ring buffers on the host: transitions for the learner, labelled pairs for the NA function."""
+"""Ring buffers on the host: transitions for the learner, labelled pairs for the NA function
+(and a device copy of those, from which a compiled step gathers D's minibatch itself)."""
 
 from __future__ import annotations
 
 from typing import Any
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 
@@ -73,8 +76,9 @@ class LabelledBuffer:
         self.ptr = 0
         self.size = 0
 
-    def extend(self, obs: np.ndarray, act: np.ndarray, label: np.ndarray) -> None:
-        """Append an episode's pairs in order; past capacity the oldest are overwritten."""
+    def extend(self, obs: np.ndarray, act: np.ndarray, label: np.ndarray) -> np.ndarray:
+        """Append an episode's pairs in order; past capacity the oldest are overwritten.
+        Returns the ring positions written, in order."""
         n = len(label)
         if len(obs) != n or len(act) != n:
             raise ValueError(f"extend: {len(obs)} observations, {len(act)} actions and {n} "
@@ -87,6 +91,11 @@ class LabelledBuffer:
         self.label[idx[keep]] = label[keep]
         self.ptr = (self.ptr + n) % self.capacity
         self.size = min(self.size + n, self.capacity)
+        return idx[keep]
+
+    def rows(self, pos: np.ndarray) -> np.ndarray:
+        """The pairs at ``pos`` as rows [obs | act | label]: :class:`DeviceRows`' layout."""
+        return np.concatenate([self.obs[pos], self.act[pos], self.label[pos, None]], 1)
 
     def gather(self, idx: np.ndarray) -> dict[str, np.ndarray]:
         return {"obs": self.obs[idx], "act": self.act[idx], "label": self.label[idx]}
@@ -105,3 +114,47 @@ class LabelledBuffer:
         n = int(d["size"])
         self.obs[:n], self.act[:n], self.label[:n] = d["obs"], d["act"], d["label"]
         self.ptr, self.size = int(d["ptr"]), n
+
+
+class DeviceRows:
+    """A device copy of a :class:`LabelledBuffer`'s pairs, one row [obs | act | label] each.
+
+    A compiled step then gathers D's minibatch itself (:meth:`split` of ``rows[idx]``): a step
+    sends the device one index array instead of three gathered ones, each a host-to-device copy
+    with a fixed cost that was most of what the survival layer added to a step besides D's
+    arithmetic (issue 10). The indices are drawn on the host as before, so the minibatches, and
+    every number after them, are those of a host gather.
+    """
+
+    #: rows written per compiled call: one compilation serves episodes of every length
+    CHUNK = 256
+
+    def __init__(self, buf: LabelledBuffer):
+        self.obs_dim, self.act_dim = buf.obs.shape[1], buf.act.shape[1]
+        self.capacity = buf.capacity
+        self.rows = jnp.zeros((buf.capacity, self.obs_dim + self.act_dim + 1), jnp.float32)
+
+        def put(rows: jax.Array, pos: jax.Array, new: jax.Array) -> jax.Array:
+            # positions past the end pad the last chunk and are dropped
+            return rows.at[pos].set(new, mode="drop")
+
+        self._put = jax.jit(put, donate_argnums=(0,))
+
+    def write(self, buf: LabelledBuffer, pos: np.ndarray) -> None:
+        """Copy ``buf``'s pairs at ring positions ``pos`` (what ``extend`` returned)."""
+        for i in range(0, len(pos), self.CHUNK):
+            p = np.full(self.CHUNK, self.capacity, np.int32)
+            new = np.zeros((self.CHUNK, self.rows.shape[1]), np.float32)
+            part = pos[i : i + self.CHUNK]
+            p[: len(part)], new[: len(part)] = part, buf.rows(part)
+            self.rows = self._put(self.rows, p, new)
+
+    def load(self, buf: LabelledBuffer) -> None:
+        """Copy all of ``buf`` (after a checkpoint's pairs were loaded into it)."""
+        self.rows = jnp.asarray(buf.rows(np.arange(buf.capacity)))
+
+    def split(self, rows: jax.Array, idx: jax.Array) -> dict[str, jax.Array]:
+        """D's minibatch at ``idx`` (indices below the buffer's size), inside a compiled step."""
+        r = rows.at[idx].get(mode="promise_in_bounds")
+        od, ad = self.obs_dim, self.act_dim
+        return {"obs": r[:, :od], "act": r[:, od : od + ad], "label": r[:, od + ad]}

@@ -73,8 +73,9 @@ def flops_per_update(agent: Any) -> float:
     survival agents, which run both in one compiled step)."""
     batch = agent.replay.gather(np.zeros(agent.algo.batch_size, np.int64))
     if getattr(agent, "survival", False):
-        dbatch = agent.labelled.gather(np.zeros(agent.cfg.survival.batch_size, np.int64))
-        return _flops(agent._so_update.lower(agent.state, batch, agent.key, agent.dstate, dbatch))
+        idx = np.zeros(agent.cfg.survival.batch_size, np.int32)
+        return _flops(agent._so_update.lower(agent.state, batch, agent.key, agent.dstate,
+                                             agent.drows.rows, idx))
     return _flops(agent._update.lower(agent.state, batch, agent.key))
 
 

@@ -19,7 +19,7 @@ import numpy as np
 from sorl.agent import Agent, _as_obs
 from sorl.config import TrainConfig
 from sorl.errors import CheckpointError
-from sorl.replay import LabelledBuffer
+from sorl.replay import DeviceRows, LabelledBuffer
 from sorl.survival import avoid as avoidance
 from sorl.survival import danger, labels
 from sorl.survival.gate import Gate
@@ -64,6 +64,7 @@ class SurvivalAgent(Agent):
         self.dstate = self.danger.init(k)
         self.drng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([cfg.seed, 1])))
         self.labelled = LabelledBuffer(sc.buffer_size, self.obs_dim, self.act_dim)
+        self.drows = DeviceRows(self.labelled)
         self.terminations = 0
         self._dloss: Any = None
         self.gate = Gate(sc, self.obs_dim, self.act_dim)
@@ -84,8 +85,12 @@ class SurvivalAgent(Agent):
         need_prop = sc.gate_on == "proposed"
         need_prev = not need_prop
         need_min = sc.avoid == "min-danger" and avoid is None
+        # Only min-danger avoidance draws from D's key: for the others the compiled calls take
+        # None in its place (a key in and out would cost a step a copy and two transfers).
+        self._draws = need_min
+        split = self.drows.split
 
-        def draw(dkey: jax.Array) -> tuple[jax.Array, jax.Array]:
+        def draw(dkey: Any) -> tuple[Any, Any]:
             """(the stream's next key, the min-danger candidates' key). Only min-danger avoidance
             draws from this stream: for the others it stays put, as a split nobody reads would
             cost every step a dozen compiled kernels (threefry's rounds)."""
@@ -93,6 +98,10 @@ class SurvivalAgent(Agent):
                 nxt, kc = jax.random.split(dkey)
                 return nxt, kc
             return dkey, dkey
+
+        def dupdate_at(ds: Any, rows: jax.Array, idx: jax.Array) -> tuple[Any, jax.Array]:
+            """D's update on its labelled pairs at ``idx``, gathered on the device."""
+            return dupdate(ds, split(rows, idx))
 
         def rate(
             dparams: Any,
@@ -146,19 +155,19 @@ class SurvivalAgent(Agent):
             return jnp.concatenate([a, a, rate(dparams, obs, a, prev_obs, prev_act, kc)]), dkey
 
         def so_update(
-            state: Any, batch: dict, key: jax.Array, ds: Any, dbatch: dict
+            state: Any, batch: dict, key: jax.Array, ds: Any, rows: jax.Array, idx: jax.Array
         ) -> tuple[Any, ...]:
             state, m, key = update_fn(state, batch, key)
-            ds, dl = dupdate(ds, dbatch)
+            ds, dl = dupdate_at(ds, rows, idx)
             return state, m, key, ds, dl
 
         def so_update_explore(
-            state: Any, batch: dict, key: jax.Array, ds: Any, dbatch: dict,
-            explore_args: tuple, dkey: jax.Array,
+            state: Any, batch: dict, key: jax.Array, ds: Any, rows: jax.Array, idx: jax.Array,
+            explore_args: tuple, dkey: Any,
         ) -> tuple[Any, ...]:
             """Both updates, then the next step's exploring action and ratings from the updated
             networks: the two calls of a step as one program."""
-            state, m, key, ds, dl = so_update(state, batch, key, ds, dbatch)
+            state, m, key, ds, dl = so_update(state, batch, key, ds, rows, idx)
             packed, key, dkey = so_explore(state.actor, ds.params, *explore_args, key, dkey)
             return state, m, key, ds, dl, packed, dkey
 
@@ -176,8 +185,16 @@ class SurvivalAgent(Agent):
         self._so_update = jax.jit(so_update, donate_argnums=(0, 3))
         self._so_update_explore = jax.jit(so_update_explore, donate_argnums=(0, 3))
         self._update_so_explore = jax.jit(update_so_explore, donate_argnums=(0,))
-        self._d_update = jax.jit(dupdate, donate_argnums=(0,))
+        self._d_update = jax.jit(dupdate_at, donate_argnums=(0,))
         self._predict = jax.jit(predict)
+
+    def _dkey_in(self) -> jax.Array | None:
+        """D's key as the compiled calls take it: None where nothing draws from it."""
+        return self.dkey if self._draws else None
+
+    def _dkey_out(self, dkey: jax.Array | None) -> None:
+        if dkey is not None:
+            self.dkey = dkey
 
     # -- the gate ------------------------------------------------------------------------------
     def gate_ready(self) -> bool:
@@ -207,10 +224,11 @@ class SurvivalAgent(Agent):
         obs = _as_obs(obs)
         packed = self._take_prefetched(obs)
         if packed is None:
-            packed, self.key, self.dkey = self._so_explore(
+            packed, self.key, dkey = self._so_explore(
                 self.state.actor, self.dstate.params, *self._explore_args(obs), self.key,
-                self.dkey,
+                self._dkey_in(),
             )
+            self._dkey_out(dkey)
         v = np.asarray(packed)  # the step's one device-to-host copy
         self._raw = v[self.act_dim : 2 * self.act_dim]
         executed, self._proposed, fired, d = self._through_gate(v, obs, self.gate)
@@ -225,9 +243,10 @@ class SurvivalAgent(Agent):
         reward to ``gate.reward``)."""
         obs = np.asarray(obs, np.float32)
         po, pa = gate.previous()
-        packed, self.dkey = self._so_policy(
-            self.state.actor, self.dstate.params, obs, po, pa, self.dkey
+        packed, dkey = self._so_policy(
+            self.state.actor, self.dstate.params, obs, po, pa, self._dkey_in()
         )
+        self._dkey_out(dkey)
         executed, _, fired, d = self._through_gate(packed, obs, gate)
         return self.to_env(executed), fired, d
 
@@ -264,9 +283,10 @@ class SurvivalAgent(Agent):
         self._ep_act.append(np.asarray(self._pair_action(action), np.float32))
         self.gate.reward(reward)
 
-    def _dbatch(self) -> dict[str, np.ndarray]:
+    def _dbatch(self) -> tuple[jax.Array, np.ndarray]:
+        """(the device rows, D's minibatch indices): the D update's arguments after its state."""
         idx = self.drng.integers(0, self.labelled.size, self.cfg.survival.batch_size)
-        return self.labelled.gather(idx)
+        return self.drows.rows, idx.astype(np.int32)
 
     def train_step(self, next_obs: np.ndarray | None = None) -> None:
         """The base update(s) with D's, as :meth:`Agent.train_step`; ``next_obs`` fuses the next
@@ -276,7 +296,7 @@ class SurvivalAgent(Agent):
         if not self.ready():
             if d_ready:
                 for _ in range(self.cfg.survival.updates_per_step):
-                    self.dstate, self._dloss = self._d_update(self.dstate, self._dbatch())
+                    self.dstate, self._dloss = self._d_update(self.dstate, *self._dbatch())
             return
         single = self.cfg.updates_per_step == 1 and self.cfg.survival.updates_per_step == 1
         if next_obs is not None and single:
@@ -286,14 +306,14 @@ class SurvivalAgent(Agent):
             batch = self._sample()
             if d_ready:
                 self.state, self.metrics, self.key, self.dstate, self._dloss = self._so_update(
-                    self.state, batch, self.key, self.dstate, self._dbatch()
+                    self.state, batch, self.key, self.dstate, *self._dbatch()
                 )
             else:
                 self.state, self.metrics, self.key = self._update(self.state, batch, self.key)
             self.updates += 1
         for _ in range(self.cfg.survival.updates_per_step - 1):
             if d_ready:
-                self.dstate, self._dloss = self._d_update(self.dstate, self._dbatch())
+                self.dstate, self._dloss = self._d_update(self.dstate, *self._dbatch())
 
     def _fused_step(self, next_obs: np.ndarray, d_ready: bool) -> None:
         # the base generator's draws in the unfused step's order: replay indices, then the next
@@ -303,11 +323,12 @@ class SurvivalAgent(Agent):
         args = self._explore_args(obs)
         if d_ready:
             (self.state, self.metrics, self.key, self.dstate, self._dloss, packed,
-             self.dkey) = self._so_update_explore(self.state, batch, self.key, self.dstate,
-                                                  self._dbatch(), args, self.dkey)
+             dkey) = self._so_update_explore(self.state, batch, self.key, self.dstate,
+                                             *self._dbatch(), args, self._dkey_in())
         else:
-            self.state, self.metrics, self.key, packed, self.dkey = self._update_so_explore(
-                self.state, batch, self.key, self.dstate.params, args, self.dkey)
+            self.state, self.metrics, self.key, packed, dkey = self._update_so_explore(
+                self.state, batch, self.key, self.dstate.params, args, self._dkey_in())
+        self._dkey_out(dkey)
         self._prefetched = (obs, packed)
         self.updates += 1
 
@@ -326,7 +347,8 @@ class SurvivalAgent(Agent):
         failed = bool(info.get("sim_failure"))
         if n and terminated and not failed:
             y = labels.episode_labels(self.label_fn, n)
-            self.labelled.extend(np.stack(self._ep_obs), np.stack(self._ep_act), y)
+            pos = self.labelled.extend(np.stack(self._ep_obs), np.stack(self._ep_act), y)
+            self.drows.write(self.labelled, pos)
             self.terminations += 1
             labelled = n
         elif (
@@ -335,9 +357,10 @@ class SurvivalAgent(Agent):
             and not failed
             and (self.cfg.survival.survived == "zero")
         ):
-            self.labelled.extend(
+            pos = self.labelled.extend(
                 np.stack(self._ep_obs), np.stack(self._ep_act), np.zeros(n, np.float32)
             )
+            self.drows.write(self.labelled, pos)
             labelled = n
         head, tail = _head_tail(self._ep_d)
         stats = {
@@ -375,6 +398,7 @@ class SurvivalAgent(Agent):
         s = d["survival"]
         self.dstate = danger.restore(s["dstate"], self.dstate)
         self.labelled.load_state_dict(s["labelled"])
+        self.drows.load(self.labelled)
         self.terminations = int(s["terminations"])
         if "dkey" not in s:
             raise CheckpointError(
