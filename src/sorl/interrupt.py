@@ -1,16 +1,24 @@
 """SIGTERM stops a run as Ctrl-C does: schedulers, ``kill`` and ``timeout`` send SIGTERM, and a
-run that took it for a hard kill would lose the work since its last periodic checkpoint."""
+run that took it for a hard kill would lose the work since its last periodic checkpoint.
+
+Either signal that lands inside an :func:`atomic` block is raised when the block ends: a training
+step's compiled call consumes (donates) the agent's state, and a stop between that call and the
+assignment of its result would leave an agent whose arrays are deleted, and no checkpoint."""
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import threading
+from collections.abc import Iterator
 from types import FrameType
 
 #: Exit status of a command stopped by SIGTERM (128 + 15), as the shell reports one killed by it.
 EXIT_TERMINATED = 128 + signal.SIGTERM
 
 _terminated = False
+_depth = 0  # atomic blocks open
+_pending = False  # a stop came inside one
 
 
 def terminated() -> bool:
@@ -36,22 +44,53 @@ def check() -> None:
         raise KeyboardInterrupt
 
 
+@contextlib.contextmanager
+def atomic() -> Iterator[None]:
+    """A block that a stop (Ctrl-C, SIGTERM) must not split: one that comes inside it raises
+    KeyboardInterrupt as the block ends. Only where :func:`sigterm_as_interrupt` installed the
+    handlers; elsewhere signals act as they would."""
+    global _depth, _pending
+    _depth += 1
+    try:
+        yield
+    finally:
+        _depth -= 1
+    if _depth == 0 and _pending:
+        _pending = False
+        raise KeyboardInterrupt
+
+
+def _stop() -> None:
+    global _pending
+    if _depth:
+        _pending = True
+        return
+    raise KeyboardInterrupt  # at once, out of a blocking wait too (a sleep, a socket)
+
+
 def _raise(signum: int, frame: FrameType | None) -> None:
     global _terminated
     _terminated = True
     # a second SIGTERM kills at once, as users expect of a stop that hangs; every write is
     # atomic, so the last complete checkpoint survives that
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    raise KeyboardInterrupt  # at once, out of a blocking wait too (a sleep, a socket)
+    _stop()
+
+
+def _interrupt(signum: int, frame: FrameType | None) -> None:
+    _stop()
 
 
 def sigterm_as_interrupt() -> None:
     """Raise KeyboardInterrupt on the first SIGTERM, in this process's main thread (a no-op in
-    other threads, and where SIGTERM is ignored on purpose)."""
-    global _terminated
+    other threads, and where SIGTERM is ignored on purpose); Ctrl-C's own handler, where it is
+    Python's default, is replaced by one that waits for the end of an :func:`atomic` block."""
+    global _terminated, _pending
     if threading.current_thread() is not threading.main_thread():
         return
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, _interrupt)
     if signal.getsignal(signal.SIGTERM) is signal.SIG_IGN:
         return
-    _terminated = False
+    _terminated = _pending = False
     signal.signal(signal.SIGTERM, _raise)

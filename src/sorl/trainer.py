@@ -368,8 +368,10 @@ def _episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress,
             next_obs = _check_obs(next_obs, f"at step {prog.step}")
             agent.observe(obs, a, float(r), next_obs, bool(term), bool(trunc))
             last = term or trunc or (cfg.steps and prog.step + 1 >= cfg.steps)
-            # the next action in the update's call when there is a next step
-            agent.train_step(None if last else next_obs)
+            # the next action in the update's call when there is a next step; not split by a
+            # stop, which would leave the agent's donated state deleted
+            with interrupt.atomic():
+                agent.train_step(None if last else next_obs)
             ret += float(r)
             n += 1
             prog.step += 1

@@ -109,3 +109,72 @@ def test_sigterm_to_the_driver_stops_its_workers_with_checkpoints(tmp_path: Path
     after = read_jsonl(rd / "episodes.jsonl")
     assert after[:2] == logged and [e["episode"] for e in after] == list(range(6))
     assert all((d / "summary.json").exists() for d in (res / "runs").glob("*"))
+
+
+def test_a_stop_right_after_the_compiled_update_waits_for_its_result(tmp_path: Path) -> None:
+    """Ctrl-C that lands between the compiled update (which consumes the agent's state) and
+    the assignment of its result is raised once the step's update is done: the checkpoint
+    written at the stop holds the new state. Without the deferral that stop left the agent's
+    arrays deleted ("Array has been deleted") and no checkpoint."""
+    import gymnasium as gym
+
+    import sorl
+    from sorl import interrupt
+
+    env = gym.make("InvertedPendulum-v5")
+    agent = sorl.make_agent("so-ddpg", env, seed=0, warmup_steps=100, eval_every=0,
+                            checkpoint_every=0, checkpoint_minutes=0, tensorboard=False,
+                            ddpg={"actor_hidden": (32, 32), "critic_hidden": (32, 32)})
+    calls = {"n": 0}
+    for name in ("_update_explore", "_so_update_explore", "_update_so_explore"):
+        real = getattr(agent, name)
+
+        def late_stop(*a, _real=real, **k):
+            out = _real(*a, **k)
+            calls["n"] += 1
+            if calls["n"] == 150:
+                signal.raise_signal(signal.SIGINT)  # its handler runs before this returns
+            return out
+
+        setattr(agent, name, late_stop)
+    saved = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    try:
+        interrupt.sigterm_as_interrupt()
+        with pytest.raises(KeyboardInterrupt):
+            sorl.train(agent, env, steps=5000, run_dir=tmp_path / "run", progress=False)
+    finally:
+        signal.signal(signal.SIGINT, saved[0])
+        signal.signal(signal.SIGTERM, saved[1])
+    assert calls["n"] == 150  # the stop came at the end of that step's update
+    ck = checkpoint.load(tmp_path / "run")
+    assert ck["progress"]["stop_reason"] == "interrupted"
+    assert agent.updates == ck["agent"]["updates"] >= 150
+
+
+def test_ctrl_c_during_updates_checkpoints_a_consistent_agent(tmp_path: Path) -> None:
+    sig = signal.SIGINT
+    """A stop while the learner updates (the 300/600 networks: most of a step is inside the
+    compiled update, which consumes the agent's state) still writes the checkpoint, and the run
+    resumes. Before stops were deferred to the end of the update this failed with "Array has
+    been deleted" when the signal split the call from its result."""
+    rd = tmp_path / "run"
+    argv = [*CMD, "train", "--algo", "so-ddpg", "--steps", "100000", "--warmup-steps", "200",
+            "--eval-every", "0", "--checkpoint-every", "0", "--checkpoint-minutes", "0",
+            "--progress", "false", "--tensorboard", "false", "--run-dir", str(rd)]  # fmt: skip
+    eps = rd / "episodes.jsonl"
+
+    def steps() -> int:
+        rows = read_jsonl(eps) if eps.exists() else []
+        return rows[-1]["step"] if rows else 0
+
+    with _session(argv) as p:
+        _wait_for(lambda: steps() >= 1500, p, 240, "1500 steps")
+        p.send_signal(sig)
+        err = p.communicate(timeout=120)[1]
+    assert p.returncode == 128 + sig, err
+    assert "checkpoint saved, continue with:" in err, err
+    ck = checkpoint.load(rd)
+    assert ck["progress"]["step"] >= 1500
+    r = subprocess.run([*CMD, "train", "--resume", str(rd), "--steps", str(ck["progress"]["step"]
+                        + 50)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
