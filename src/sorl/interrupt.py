@@ -55,17 +55,21 @@ def atomic() -> Iterator[None]:
         yield
     finally:
         _depth -= 1
-    if _depth == 0 and _pending:
-        _pending = False
+        due = _depth == 0 and _pending
+        if _depth == 0:
+            _pending = False  # also when the block ended by an exception of its own
+    if due:
         raise KeyboardInterrupt
 
 
 def _stop() -> None:
     global _pending
-    if _depth:
+    if _depth and not _pending:
         _pending = True
         return
-    raise KeyboardInterrupt  # at once, out of a blocking wait too (a sleep, a socket)
+    # at once, out of a blocking wait too (a sleep, a socket); and a second stop inside a block
+    # that does not end (a hung call) is not deferred
+    raise KeyboardInterrupt
 
 
 def _raise(signum: int, frame: FrameType | None) -> None:

@@ -151,6 +151,30 @@ def test_a_stop_right_after_the_compiled_update_waits_for_its_result(tmp_path: P
     assert agent.updates == ck["agent"]["updates"] >= 150
 
 
+def test_atomic_defers_one_stop_and_not_a_second() -> None:
+    from sorl import interrupt
+
+    saved = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    done = []
+    try:
+        interrupt.sigterm_as_interrupt()
+        with pytest.raises(KeyboardInterrupt), interrupt.atomic():
+            signal.raise_signal(signal.SIGINT)
+            done.append("block")  # the first stop waits for the block's end
+        assert done == ["block"]
+        with pytest.raises(KeyboardInterrupt), interrupt.atomic():
+            signal.raise_signal(signal.SIGINT)
+            signal.raise_signal(signal.SIGINT)  # a second one does not wait
+            done.append("never")
+        assert done == ["block"]
+        with interrupt.atomic():  # nothing left pending
+            done.append("clean")
+    finally:
+        signal.signal(signal.SIGINT, saved[0])
+        signal.signal(signal.SIGTERM, saved[1])
+    assert done == ["block", "clean"]
+
+
 def test_ctrl_c_during_updates_checkpoints_a_consistent_agent(tmp_path: Path) -> None:
     sig = signal.SIGINT
     """A stop while the learner updates (the 300/600 networks: most of a step is inside the
