@@ -111,7 +111,26 @@ def test_sigterm_to_the_driver_stops_its_workers_with_checkpoints(tmp_path: Path
     assert all((d / "summary.json").exists() for d in (res / "runs").glob("*"))
 
 
-def test_a_stop_right_after_the_compiled_update_waits_for_its_result(tmp_path: Path) -> None:
+@pytest.fixture
+def stop_handlers():
+    """sorl's Ctrl-C and SIGTERM handlers, as `sorl train` installs them, from Python's default
+    Ctrl-C handler whatever an earlier test left (Ray, for one, installs its own); restored
+    after."""
+    from sorl import interrupt
+
+    saved = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    interrupt.sigterm_as_interrupt()
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, saved[0])
+        signal.signal(signal.SIGTERM, saved[1])
+
+
+def test_a_stop_right_after_the_compiled_update_waits_for_its_result(
+    tmp_path: Path, stop_handlers: None
+) -> None:
     """Ctrl-C that lands between the compiled update (which consumes the agent's state) and
     the assignment of its result is raised once the step's update is done: the checkpoint
     written at the stop holds the new state. Without the deferral that stop left the agent's
@@ -119,7 +138,6 @@ def test_a_stop_right_after_the_compiled_update_waits_for_its_result(tmp_path: P
     import gymnasium as gym
 
     import sorl
-    from sorl import interrupt
 
     env = gym.make("InvertedPendulum-v5")
     agent = sorl.make_agent("so-ddpg", env, seed=0, warmup_steps=100, eval_every=0,
@@ -137,41 +155,29 @@ def test_a_stop_right_after_the_compiled_update_waits_for_its_result(tmp_path: P
             return out
 
         setattr(agent, name, late_stop)
-    saved = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
-    try:
-        interrupt.sigterm_as_interrupt()
-        with pytest.raises(KeyboardInterrupt):
-            sorl.train(agent, env, steps=5000, run_dir=tmp_path / "run", progress=False)
-    finally:
-        signal.signal(signal.SIGINT, saved[0])
-        signal.signal(signal.SIGTERM, saved[1])
+    with pytest.raises(KeyboardInterrupt):
+        sorl.train(agent, env, steps=5000, run_dir=tmp_path / "run", progress=False)
     assert calls["n"] == 150  # the stop came at the end of that step's update
     ck = checkpoint.load(tmp_path / "run")
     assert ck["progress"]["stop_reason"] == "interrupted"
     assert agent.updates == ck["agent"]["updates"] >= 150
 
 
-def test_atomic_defers_one_stop_and_not_a_second() -> None:
+def test_atomic_defers_one_stop_and_not_a_second(stop_handlers: None) -> None:
     from sorl import interrupt
 
-    saved = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
     done = []
-    try:
-        interrupt.sigterm_as_interrupt()
-        with pytest.raises(KeyboardInterrupt), interrupt.atomic():
-            signal.raise_signal(signal.SIGINT)
-            done.append("block")  # the first stop waits for the block's end
-        assert done == ["block"]
-        with pytest.raises(KeyboardInterrupt), interrupt.atomic():
-            signal.raise_signal(signal.SIGINT)
-            signal.raise_signal(signal.SIGINT)  # a second one does not wait
-            done.append("never")
-        assert done == ["block"]
-        with interrupt.atomic():  # nothing left pending
-            done.append("clean")
-    finally:
-        signal.signal(signal.SIGINT, saved[0])
-        signal.signal(signal.SIGTERM, saved[1])
+    with pytest.raises(KeyboardInterrupt), interrupt.atomic():
+        signal.raise_signal(signal.SIGINT)
+        done.append("block")  # the first stop waits for the block's end
+    assert done == ["block"]
+    with pytest.raises(KeyboardInterrupt), interrupt.atomic():
+        signal.raise_signal(signal.SIGINT)
+        signal.raise_signal(signal.SIGINT)  # a second one does not wait
+        done.append("never")
+    assert done == ["block"]
+    with interrupt.atomic():  # nothing left pending
+        done.append("clean")
     assert done == ["block", "clean"]
 
 
@@ -182,9 +188,13 @@ def test_ctrl_c_during_updates_checkpoints_a_consistent_agent(tmp_path: Path) ->
     resumes. Before stops were deferred to the end of the update this failed with "Array has
     been deleted" when the signal split the call from its result."""
     rd = tmp_path / "run"
-    argv = [*CMD, "train", "--algo", "so-ddpg", "--steps", "100000", "--warmup-steps", "200",
-            "--eval-every", "0", "--checkpoint-every", "0", "--checkpoint-minutes", "0",
-            "--progress", "false", "--tensorboard", "false", "--run-dir", str(rd)]  # fmt: skip
+    # A shell's background job (a CI script's, say) starts with Ctrl-C ignored, and Python keeps
+    # an ignored SIGINT ignored: the run is given Python's own Ctrl-C, as in a terminal.
+    ctrl_c = "import signal; signal.signal(signal.SIGINT, signal.default_int_handler); "
+    argv = [sys.executable, "-c", ctrl_c + CMD[2], "train", "--algo", "so-ddpg", "--steps",
+            "100000", "--warmup-steps", "200", "--eval-every", "0", "--checkpoint-every", "0",
+            "--checkpoint-minutes", "0", "--progress", "false", "--tensorboard", "false",
+            "--run-dir", str(rd)]  # fmt: skip
     eps = rd / "episodes.jsonl"
 
     def steps() -> int:
