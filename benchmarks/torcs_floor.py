@@ -42,6 +42,7 @@ def _update_fn(cfg: Any, obs_dim: int, act_dim: int) -> tuple[Any, Any, Any, Any
     import jax
 
     from sorl.agents import make_algorithm
+    from sorl.xla import donating_jit
 
     al = make_algorithm(cfg, obs_dim, act_dim)
     rng = np.random.default_rng(0)
@@ -54,7 +55,7 @@ def _update_fn(cfg: Any, obs_dim: int, act_dim: int) -> tuple[Any, Any, Any, Any
     if obs_dim == 32:  # the 29 inputs and three zeros: what padding would feed the layer
         for k in ("obs", "next_obs"):
             batch[k][:, 29:] = 0.0
-    f = jax.jit(al.update, donate_argnums=(0,))
+    f = donating_jit(al.update, (0,))
     st = al.init(jax.random.PRNGKey(0))
     key = jax.random.PRNGKey(1)
     st, _ = f(st, batch, key)

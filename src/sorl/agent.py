@@ -19,6 +19,7 @@ from sorl.config import DDPGConfig, TD3Config, TrainConfig, validate
 from sorl.errors import CheckpointError, ConfigError, EnvError
 from sorl.noise import Gaussian, Lineage, OrnsteinUhlenbeck
 from sorl.replay import ReplayBuffer
+from sorl.xla import donating_jit
 
 
 def check_spaces(obs_space: gym.Space, act_space: gym.Space) -> tuple[int, int]:
@@ -118,8 +119,8 @@ class Agent:
         self.update_fn = update_fn
         self._explore = jax.jit(explore_fn)
         # the old training state is dead after an update: let XLA reuse its buffers
-        self._update = jax.jit(update_fn, donate_argnums=(0,))
-        self._update_explore = jax.jit(update_explore_fn, donate_argnums=(0,))
+        self._update = donating_jit(update_fn, (0,))
+        self._update_explore = donating_jit(update_explore_fn, (0,))
         self._policy = jax.jit(lambda s, o: algo.policy(s, o[None])[0])
         # (observation, packed result) of the next explore, computed with the last update
         self._prefetched: tuple[np.ndarray, Any] | None = None

@@ -9,6 +9,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from sorl.xla import donating_jit
+
 
 class ReplayBuffer:
     """Fixed-capacity ring of (obs, act, rew, next_obs, done) with uniform sampling."""
@@ -138,7 +140,7 @@ class DeviceRows:
             # positions past the end pad the last chunk and are dropped
             return rows.at[pos].set(new, mode="drop")
 
-        self._put = jax.jit(put, donate_argnums=(0,))
+        self._put = donating_jit(put, (0,))
 
     def write(self, buf: LabelledBuffer, pos: np.ndarray) -> None:
         """Copy ``buf``'s pairs at ring positions ``pos`` (what ``extend`` returned)."""

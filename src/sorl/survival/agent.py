@@ -23,6 +23,7 @@ from sorl.replay import DeviceRows, LabelledBuffer
 from sorl.survival import avoid as avoidance
 from sorl.survival import danger, labels
 from sorl.survival.gate import Gate
+from sorl.xla import donating_jit
 
 
 def _head_tail(d: list[float]) -> tuple[float | None, float | None]:
@@ -182,10 +183,10 @@ class SurvivalAgent(Agent):
 
         self._so_explore = jax.jit(so_explore)
         self._so_policy = jax.jit(so_policy)
-        self._so_update = jax.jit(so_update, donate_argnums=(0, 3))
-        self._so_update_explore = jax.jit(so_update_explore, donate_argnums=(0, 3))
-        self._update_so_explore = jax.jit(update_so_explore, donate_argnums=(0,))
-        self._d_update = jax.jit(dupdate_at, donate_argnums=(0,))
+        self._so_update = donating_jit(so_update, (0, 3))
+        self._so_update_explore = donating_jit(so_update_explore, (0, 3))
+        self._update_so_explore = donating_jit(update_so_explore, (0,))
+        self._d_update = donating_jit(dupdate_at, (0,))
         self._predict = jax.jit(predict)
 
     def _dkey_in(self) -> jax.Array | None:
