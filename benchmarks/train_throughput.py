@@ -16,6 +16,8 @@ rounds' own ratios and a 95% bootstrap interval (rounds resampled in pairs): on 
 round can differ from the next by a few percent, as much as the bars' margins.
 ``ddpg_twin_over_ddpg`` times a second DDPG loop of the same seed against the first: a ratio that
 should be 1, whose distance from 1 is how far two identical loops part in one process.
+``in_place_over_copies`` times DDPG against DDPG compiled with XLA's default copy insertion,
+which copies donated weights before updating them (``sorl.xla``).
 
 SB3 (PyTorch) is an optional extra: ``pip install -e .[bench]``, or point ``--sb3-python`` at an
 interpreter that has it. Figures are ratios against baselines measured in the same run.
@@ -29,6 +31,7 @@ import os
 import subprocess
 import sys
 import time
+from typing import Any
 
 from _common import paired_time_ratio, write_json
 
@@ -106,6 +109,17 @@ class SorlLoop:
         return flops_per_update(self.agent)
 
 
+def with_copies(make: Any) -> Any:
+    """``make()`` with sorl's donating calls compiled as plain ``jax.jit`` would."""
+    import sorl.xla
+
+    kept, sorl.xla.IN_PLACE = sorl.xla.IN_PLACE, {}
+    try:
+        return make()
+    finally:
+        sorl.xla.IN_PLACE = kept
+
+
 def sorl_rates(steps: int, warm: int, rounds: int = 6) -> tuple[dict[str, dict[str, float]],
                                                                 dict[str, SorlLoop]]:
     """DDPG and SO-DDPG steps/s, measured in alternating rounds (the order rotating) so that
@@ -120,6 +134,8 @@ def sorl_rates(steps: int, warm: int, rounds: int = 6) -> tuple[dict[str, dict[s
     # DDPG again, the same seed: a null ratio. Two identical loops in one process differ by a
     # few percent (where their buffers landed in memory), which no resampling of rounds shows.
     loops["ddpg-twin"] = SorlLoop("ddpg", warm)
+    # DDPG compiled with XLA's default copy insertion, which copies donated weights (sorl.xla)
+    loops["ddpg-copies"] = with_copies(lambda: SorlLoop("ddpg", warm))
     for lp in loops.values():
         lp.run(warm + 300, timed=False)  # warm-up, first terminations, every compilation
     order = list(loops.values())
@@ -180,7 +196,8 @@ def main() -> None:
         print(f"SB3 baseline skipped ({last}); install with pip install -e .[bench]")
     ratios = {"fused_over_unfused": ("ddpg", "ddpg-unfused"), "so_over_ddpg": ("so-ddpg", "ddpg"),
               "so_over_ddpg_same_path": ("so-ddpg-same-path", "ddpg"),
-              "ddpg_twin_over_ddpg": ("ddpg-twin", "ddpg")}
+              "ddpg_twin_over_ddpg": ("ddpg-twin", "ddpg"),
+              "in_place_over_copies": ("ddpg", "ddpg-copies")}
     res["rounds"] = ns.rounds
     for key, (num, den) in ratios.items():
         t = paired_time_ratio(loops[num].rounds, loops[den].rounds)
@@ -201,6 +218,10 @@ def main() -> None:
     print(f"null ratio, a second DDPG loop of the same seed / the first: "
           f"{res['ddpg_twin_over_ddpg']:.3f}x (95% interval {t['ci95'][0]:.3f}-{t['ci95'][1]:.3f}):"
           " how far two identical loops part")
+    t = res["in_place_over_copies_rounds"]
+    print(f"DDPG time per step, donated state updated in place / copied first (XLA's default): "
+          f"{res['in_place_over_copies']:.3f}x (95% interval "
+          f"{t['ci95'][0]:.3f}-{t['ci95'][1]:.3f})")
     write_json(ns.out, res)
 
 
