@@ -18,14 +18,18 @@ import tempfile
 import threading
 import time
 import weakref
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TypeVar
 from xml.sax.saxutils import quoteattr
 
 from sorl.envs.torcs import procs
 from sorl.envs.torcs.scr import DEFAULT_ANGLES, ScrClient, ScrTimeout
 from sorl.envs.torcs.tracks import TrackInfo, data_dir, resolve_track
 from sorl.errors import SimulatorError, SorlError
+
+_T = TypeVar("_T")
 
 __all__ = [
     "ROBOT",
@@ -293,7 +297,22 @@ def _pid_exists(pid: int) -> bool:
         stat = Path(f"/proc/{pid}/stat").read_bytes()
     except OSError:
         return False
-    return stat[stat.rindex(b")") + 2 : stat.rindex(b")") + 3] != b"Z"
+    state = stat.rindex(b")") + 2  # the state letter follows the command name's ")"
+    return stat[state : state + 1] != b"Z"
+
+
+def _poll(check: Callable[[], _T | None], timeout: float,
+          give_up: Callable[[], bool] = lambda: False) -> _T | None:
+    """``check()``'s first truthy result, tried every 0.2 ms for up to ``timeout`` s; None when
+    the time is up or ``give_up()`` says so first."""
+    deadline = time.monotonic() + timeout
+    while True:
+        got = check()
+        if got:
+            return got
+        if time.monotonic() >= deadline or give_up():
+            return None
+        time.sleep(0.0002)
 
 
 #: The kernel lists a process's children (needed to find the fork server's races).
@@ -371,18 +390,15 @@ class TorcsProcess:
         """The fork server's race child other than ``exclude``, waiting up to ``timeout`` s for
         the fork; None if none appears."""
         children = Path(f"/proc/{self.pid}/task/{self.pid}/children")
-        deadline = time.monotonic() + timeout
-        while True:
+
+        def race() -> int | None:
             try:
-                pids = [int(x) for x in children.read_text().split()]
+                found = [p for p in map(int, children.read_text().split()) if p != exclude]
             except (OSError, ValueError):
-                pids = []
-            found = [p for p in pids if p != exclude]
-            if found:
-                return found[-1]
-            if time.monotonic() >= deadline or not self.alive():
                 return None
-            time.sleep(0.0002)
+            return found[-1] if found else None
+
+        return _poll(race, timeout, give_up=lambda: not self.alive())
 
     def kill(self) -> None:
         """Kill and reap the process (idempotent)."""
@@ -519,11 +535,8 @@ class TorcsLauncher:
         old = proc.race
         if _pid_exists(old):
             client.request_restart(timeout=0.5)
-        deadline = time.monotonic() + 1.0
-        while _pid_exists(old):  # the server reaps it as it exits
-            if time.monotonic() >= deadline:
-                return False
-            time.sleep(0.0002)
+        if not _poll(lambda: not _pid_exists(old), 1.0):  # the server reaps it as it exits
+            return False
         try:
             client.handshake(self.handshake_timeout, alive=proc.alive)
         except ScrTimeout:
