@@ -5,15 +5,14 @@ from __future__ import annotations
 
 import re
 
-import gymnasium as gym
 import jax
 import numpy as np
 import pytest
 
-import sorl
 import sorl.xla
 from sorl.agents import make_algorithm
 from sorl.config import TrainConfig, from_dict, validate
+from tests.test_fused_step import _run
 
 
 def _entry_copies(hlo: str) -> list[str]:
@@ -40,38 +39,19 @@ def test_an_update_copies_none_of_the_state_it_consumes() -> None:
     assert copied == [], f"the update copies donated state: {copied}"
 
 
-def _trained_state(algo: str, in_place: bool, monkeypatch: pytest.MonkeyPatch) -> list[np.ndarray]:
+def _trained(algo: str, in_place: bool, monkeypatch: pytest.MonkeyPatch) -> list[np.ndarray]:
+    """Every action and numeric state leaf of a short run, compiled with or without the option."""
     monkeypatch.setattr(sorl.xla, "IN_PLACE", sorl.xla.IN_PLACE if in_place else {})
-    env = gym.make("InvertedPendulum-v5")
-    base = algo.removeprefix("so-")
-    kw: dict = {base: {"actor_hidden": [32, 32], "critic_hidden": [32, 32], "batch_size": 16}}
-    if algo.startswith("so-"):  # a gate that fires: avoidance and D's updates both run
-        kw.update(gate="threshold", threshold=0.05, min_terminations=1)
-    agent = sorl.make_agent(algo, env, seed=5, warmup_steps=50, **kw)
-    obs, _ = env.reset(seed=5)
-    agent.begin_episode()
-    for _ in range(300):
-        obs = np.asarray(obs, np.float32)
-        a, _ = agent.explore(obs)
-        nxt, r, te, tr, _ = env.step(agent.to_env(a))
-        nxt = np.asarray(nxt, np.float32)
-        agent.observe(obs, a, float(r), nxt, te, tr)
-        agent.train_step(None if te or tr else nxt)
-        obs = nxt
-        if te or tr:
-            agent.end_episode(te, tr, {})
-            agent.begin_episode()
-            obs, _ = env.reset()
-    env.close()
+    actions, agent, _ = _run(algo, fused=True, steps=300)
     leaves = [np.asarray(x) for x in jax.tree.leaves(agent.state_dict())]
-    return [x for x in leaves if x.dtype != object]  # numbers, not the objects holding them
+    return [np.stack(actions), *(x for x in leaves if x.dtype != object)]
 
 
 @pytest.mark.parametrize("algo", ["ddpg", "so-ddpg", "so-sac"])
 def test_in_place_compilation_computes_the_same_bits(
         algo: str, monkeypatch: pytest.MonkeyPatch) -> None:
-    got = _trained_state(algo, True, monkeypatch)
-    want = _trained_state(algo, False, monkeypatch)
+    got = _trained(algo, True, monkeypatch)
+    want = _trained(algo, False, monkeypatch)
     assert len(got) == len(want)
     for g, w in zip(got, want, strict=True):
         assert g.dtype == w.dtype and g.shape == w.shape
