@@ -182,11 +182,11 @@ def test_atomic_defers_one_stop_and_not_a_second(stop_handlers: None) -> None:
 
 
 def test_ctrl_c_during_updates_checkpoints_a_consistent_agent(tmp_path: Path) -> None:
-    sig = signal.SIGINT
     """A stop while the learner updates (the 300/600 networks: most of a step is inside the
     compiled update, which consumes the agent's state) still writes the checkpoint, and the run
     resumes. Before stops were deferred to the end of the update this failed with "Array has
     been deleted" when the signal split the call from its result."""
+    sig = signal.SIGINT
     rd = tmp_path / "run"
     # A shell's background job (a CI script's, say) starts with Ctrl-C ignored, and Python keeps
     # an ignored SIGINT ignored: the run is given Python's own Ctrl-C, as in a terminal.
