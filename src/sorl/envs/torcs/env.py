@@ -20,10 +20,18 @@ from typing import Any, SupportsFloat
 import gymnasium as gym
 import numpy as np
 
-from sorl.envs.torcs.scr import DEFAULT_ANGLES, ScrClient, ScrClosed, ScrTimeout
+from sorl.envs.torcs.scr import DEFAULT_ANGLES, ScrClient, ScrClosed, ScrTimeout, resolve_angles
 from sorl.errors import SimulatorError
 
-__all__ = ["OBS_NAMES", "REWARDS", "TERMINATIONS", "TorcsLaneKeepingEnv", "python_gear"]
+__all__ = [
+    "GEARS",
+    "LINEAGE",
+    "OBS_NAMES",
+    "REWARDS",
+    "TERMINATIONS",
+    "TorcsLaneKeepingEnv",
+    "python_gear",
+]
 
 log = logging.getLogger(__name__)
 
@@ -45,14 +53,33 @@ _INV_SCALE = (1.0 / _SCALE).astype(np.float64)
 
 REWARDS = ("paper-a", "paper-b", "ddpg")
 TERMINATIONS = ("off_track", "stuck", "collision", "backwards", "race_ended")
+#: Who shifts: ``robot-rpm`` sorl's robot by engine speed; ``lineage-speed`` by speed as
+#: DDPG-Keras-Torcs does (:func:`python_gear`); ``first`` gear 1 throughout (gym_torcs).
+GEARS = ("robot-rpm", "lineage-speed", "first")
+
+#: The paper's code lineage's TORCS setting, option by option (docs/survival.md, deviations
+#: table; ``experiments/recipes/torcs-lineage-env.toml`` sets the same).
+LINEAGE: dict[str, Any] = {
+    "angles": "lineage",
+    "start_m": 100.0,
+    "gears": "lineage-speed",
+    "damage": True,
+    "damage_reward": -1.0,
+    "off_track": "lineage",
+    "off_track_reward": -200.0,
+    "stuck": "lineage",
+    "backwards": "lineage",
+}
 
 
 def python_gear(speed_kmh: float) -> int:
-    """A speed-threshold gearbox (gym_torcs style) for SCR servers that cannot shift."""
-    for gear, top in enumerate((50.0, 80.0, 110.0, 140.0, 170.0), start=1):
-        if speed_kmh < top:
-            return gear
-    return 6
+    """DDPG-Keras-Torcs's gearbox: gear 2-6 above 50/80/110/140/170 km/h, else 1 (also used
+    for SCR servers that cannot shift)."""
+    gear = 1
+    for top in (50.0, 80.0, 110.0, 140.0, 170.0):
+        if speed_kmh > top:
+            gear += 1
+    return gear
 
 
 class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -67,16 +94,25 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
     **Action**: ``"3d"`` ``[steer, accel, brake]`` in [-1,1]×[0,1]×[0,1]; ``"2d"``
     ``[steer, accel−brake]`` in [-1,1]² (positive: throttle, negative: brake). Out-of-range
     values are clipped. Gears: the robot shifts (``autogear=True``); else, and always for
-    external SCR servers, the env shifts by speed (:func:`python_gear`).
+    external SCR servers, the env shifts by speed (:func:`python_gear`); ``gears`` names the
+    choice.
 
     **Reward** (v_x = speedX in km/h, θ = angle to the track axis): ``"paper-a"`` v_x cos θ;
     ``"paper-b"`` 70 tanh(v_x cos θ / 70); ``"ddpg"`` v_x cos θ − |v_x sin θ| − v_x |trackPos|.
 
-    **Termination** (``info["termination"]``): ``"off_track"`` |trackPos| > 1; ``"stuck"``
-    speedX < ``stuck_speed_kmh`` for ``stuck_steps`` steps after the first
-    ``stuck_grace_steps``; ``"collision"`` contact flags or a damage increase; ``"backwards"``
-    |angle| > π/2 while moving faster than ``stuck_speed_kmh`` for ``backwards_steps`` steps;
-    ``"race_ended"`` TORCS ended the race (``***shutdown***``).
+    **Termination** (``info["termination"]``): ``"off_track"`` |trackPos| > 1 (``off_track=
+    "lineage"``: or any range finder < 0); ``"stuck"`` speedX < ``stuck_speed_kmh`` for
+    ``stuck_steps`` steps after the first ``stuck_grace_steps`` (``stuck="lineage"``: one step
+    of the lineage's progress v_x cos θ − |v_x sin θ| − v_x |trackPos| below
+    ``stuck_speed_kmh`` after step ``stuck_grace_steps`` + 1); ``"collision"`` contact flags or
+    a damage increase; ``"backwards"`` |angle| > π/2 while moving faster than
+    ``stuck_speed_kmh`` for ``backwards_steps`` steps (``backwards="lineage"``: one step of
+    cos θ < 0 at any speed); ``"race_ended"`` TORCS ended the race (``***shutdown***``).
+
+    **The lineage's setting**: every option below with a lineage value reproduces the TORCS
+    setting of the paper's code lineage (DDPG-Keras-Torcs / gym_torcs); :data:`LINEAGE` lists
+    them, and ``gym.make(ENV_ID, **LINEAGE)`` runs it. The defaults are sorl's earlier setting,
+    kept so that committed runs stay what they are.
 
     **Truncation**: at ``max_episode_steps`` (``info["termination"] = "time_limit"``), or when the
     simulator fails (``info["sim_failure"]``: ``"process_died"``, ``"no_reply"``, or
@@ -92,11 +128,23 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
         track: ``category/name`` or bare name of an installed track.
         reward: ``"paper-a"``, ``"paper-b"`` or ``"ddpg"``.
         action_mode: ``"3d"`` or ``"2d"``.
-        autogear: let the robot shift gears (else the env shifts by speed).
+        autogear: let the robot shift gears (else the env shifts by speed); ``gears`` wins.
+        gears: ``"robot-rpm"``, ``"lineage-speed"`` or ``"first"`` (:data:`GEARS`; None: from
+            ``autogear``).
         max_episode_steps: the max-allowed step n_max (None: no limit of the env's own).
         stuck_speed_kmh, stuck_steps, stuck_grace_steps: the stuck rule.
         backwards_steps: how long the car may move facing backwards.
-        fuel, damage: keep TORCS's fuel consumption and damage on.
+        fuel, damage: keep TORCS's fuel consumption and damage on (the lineage: damage on).
+        damage_reward: the step's reward when the damage grew (the lineage: -1; None: the
+            reward as computed).
+        start_m: how far before the start line the car starts, m (the lineage: 100).
+        off_track: ``"trackpos"`` (|trackPos| > 1) or ``"lineage"`` (or a range finder < 0).
+        off_track_reward: the reward of the step that left the track (the lineage: -200;
+            None: the reward as computed).
+        stuck: ``"sorl"`` (``stuck_steps`` slow steps) or ``"lineage"`` (one step of low
+            progress); both after ``stuck_grace_steps``.
+        backwards: ``"sorl"`` (``backwards_steps`` steps moving backwards) or ``"lineage"``
+            (one step facing backwards, at any speed).
         port: the robot's UDP port (None: a free one per instance).
         reply_timeout_ms: how long the robot waits for each action before applying the last one
             (so the longest pause between two ``step`` calls that changes nothing).
@@ -109,7 +157,8 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
         server: ``"host:port"`` of an already running SCR server (e.g. the SCR-patched TORCS of
             gym_torcs, ``"127.0.0.1:3001"``) instead of launching TORCS; ``reset`` then asks it
             to restart the race (``meta 1``).
-        angles: the 19 range-finder angles (degrees) sent in the handshake.
+        angles: the 19 range-finder angles (degrees) sent in the handshake, or a name:
+            ``"scr"`` (-90 ... 90, the default) or ``"lineage"`` (-45 ... 45, dense ahead).
         info_sensors: put the raw sensors in ``info["sensors"]`` at every step (False saves
             the vector envs the cost of batching them).
         fork_server: start each race after the first from a fork of the launched TORCS, made
@@ -138,9 +187,16 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
         sim_timeout_s: float = 1.0,
         reset_attempts: int = 3,
         server: str | None = None,
-        angles: tuple[float, ...] = DEFAULT_ANGLES,
+        angles: str | tuple[float, ...] = DEFAULT_ANGLES,
         info_sensors: bool = True,
         fork_server: bool = True,
+        gears: str | None = None,
+        start_m: float = 25.0,
+        damage_reward: float | None = None,
+        off_track: str = "trackpos",
+        off_track_reward: float | None = None,
+        stuck: str = "sorl",
+        backwards: str = "sorl",
     ) -> None:
         if reward not in REWARDS:
             raise ValueError(f"reward must be one of {REWARDS}, not {reward!r}")
@@ -152,6 +208,29 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError("sim_timeout_s must be positive")
         if reset_attempts < 1:
             raise ValueError("reset_attempts must be >= 1")
+        if gears is None:
+            gears = "robot-rpm" if autogear else "lineage-speed"
+        for name, value, allowed in (
+            ("gears", gears, GEARS),
+            ("off_track", off_track, ("trackpos", "lineage")),
+            ("stuck", stuck, ("sorl", "lineage")),
+            ("backwards", backwards, ("sorl", "lineage")),
+        ):
+            if value not in allowed:
+                raise ValueError(f"{name} must be one of {allowed}, not {value!r}")
+        if not (math.isfinite(float(start_m)) and float(start_m) >= 0):
+            raise ValueError(f"start_m must be a distance >= 0 in metres, not {start_m!r}")
+        for name, r in (("damage_reward", damage_reward), ("off_track_reward", off_track_reward)):
+            if r is not None and not math.isfinite(float(r)):
+                raise ValueError(f"{name} must be a finite number or None, not {r!r}")
+        angles = resolve_angles(angles)
+        self.gears = gears
+        self.start_m = float(start_m)
+        self.damage_reward = None if damage_reward is None else float(damage_reward)
+        self.off_track = off_track
+        self.off_track_reward = None if off_track_reward is None else float(off_track_reward)
+        self.stuck = stuck
+        self.backwards = backwards
         self.reset_attempts = int(reset_attempts)
         self.reward_name = reward
         self.action_mode = action_mode
@@ -192,9 +271,9 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
             self._launcher = TorcsLauncher(
                 track, port=port, reply_timeout_ms=reply_timeout_ms,
                 max_timeouts=max_robot_timeouts, fuel=fuel, damage=damage, angles=self.angles,
-                fork_server=fork_server,
+                fork_server=fork_server, start_m=self.start_m,
             )  # fmt: skip
-            self._robot_gear = bool(autogear)
+            self._robot_gear = gears == "robot-rpm"
         self.track = track
         self._client: ScrClient | None = None
         self._proc: Any = None
@@ -257,9 +336,13 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
 
     _ROBOT_GEAR_KW: Any = {"gear": 0, "autogear": True}  # noqa: RUF012 -- never mutated
 
+    _FIRST_GEAR_KW: Any = {"gear": 1}  # noqa: RUF012 -- never mutated
+
     def _action_kw(self) -> dict[str, Any]:
         if self._robot_gear:
             return self._ROBOT_GEAR_KW
+        if self.gears == "first":
+            return self._FIRST_GEAR_KW
         return {"gear": python_gear(float(self._sensors.get("speedX", 0.0)))}
 
     def _kill(self) -> None:
@@ -422,20 +505,34 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
             reward = along - abs(vx * math.sin(angle)) - vx * abs(pos)
 
         termination = None
-        if abs(pos) > 1.0:
+        damage = s.get("damage", 0.0)
+        if self.damage_reward is not None and damage > self._damage:
+            reward = self.damage_reward  # the lineage's collision penalty
+        if abs(pos) > 1.0 or (self.off_track == "lineage" and min(s["track"]) < 0.0):
             termination = "off_track"
+            if self.off_track_reward is not None:
+                reward = self.off_track_reward
         else:
-            damage = s.get("damage", 0.0)
             if s.get("collision", 0.0) or damage > self._damage:
                 termination = "collision"
             self._damage = damage
         if termination is None:
-            self._slow = self._slow + 1 if vx < self.stuck_speed_kmh else 0
-            if self._steps > self.stuck_grace_steps and self._slow >= self.stuck_steps:
-                termination = "stuck"
-            moving_back = abs(angle) > math.pi / 2 and abs(vx) > self.stuck_speed_kmh
-            self._back = self._back + 1 if moving_back else 0
-            if self._back >= self.backwards_steps:
+            if self.stuck == "sorl":
+                self._slow = self._slow + 1 if vx < self.stuck_speed_kmh else 0
+                if self._steps > self.stuck_grace_steps and self._slow >= self.stuck_steps:
+                    termination = "stuck"
+            else:
+                # gym_torcs counts its steps from 0 and tests before counting this one
+                progress = along - abs(vx * math.sin(angle)) - vx * abs(pos)
+                late = self._steps > self.stuck_grace_steps + 1
+                if late and progress < self.stuck_speed_kmh:
+                    termination = "stuck"
+            if self.backwards == "sorl":
+                moving_back = abs(angle) > math.pi / 2 and abs(vx) > self.stuck_speed_kmh
+                self._back = self._back + 1 if moving_back else 0
+                if self._back >= self.backwards_steps:
+                    termination = "backwards"
+            elif math.cos(angle) < 0.0:
                 termination = "backwards"
         terminated = termination is not None
         truncated = False

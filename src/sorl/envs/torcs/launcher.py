@@ -178,6 +178,7 @@ def race_xml(
     laps: int = 1000,
     fuel: bool = False,
     damage: bool = False,
+    start_m: float = 25.0,
     module: str = ROBOT,
     idx: int = 0,
     display_mode: str = "results only",
@@ -187,7 +188,9 @@ def race_xml(
     ``display_mode="normal"`` a race shown in a window.
 
     ``laps`` is large so that the race ends only when sorl ends it; ``fuel``/``damage`` False set
-    the consumption and damage factors to 0 (no empty tank, no damage limit). ``priority``
+    the consumption and damage factors to 0 (no empty tank, no damage limit). ``start_m`` is the
+    starting grid's "distance to start": how far before the start line the car stands (sorl's
+    25 m; the lineage's practice race, 100 m). ``priority``
     orders the race among TORCS's race types in its menu (the lowest first).
     """
     q = quoteattr
@@ -224,7 +227,7 @@ def race_xml(
     <attnum name="tire factor" val="0"/>
     <section name="Starting Grid">
       <attnum name="rows" val="1"/>
-      <attnum name="distance to start" val="25"/>
+      <attnum name="distance to start" val="{float(start_m):g}"/>
       <attnum name="distance between columns" val="20"/>
       <attnum name="offset within a column" val="10"/>
       <attnum name="initial speed" val="0"/>
@@ -428,6 +431,7 @@ class TorcsLauncher:
         max_timeouts: unanswered observations in a row after which the robot ends the race
             (``SORL_BRIDGE_MAX_TIMEOUTS``; 0 = never).
         fuel, damage: keep TORCS's fuel consumption / damage on.
+        start_m: how far before the start line the car starts (m).
         handshake_timeout: seconds to wait for ``***identified***`` per attempt.
         attempts: launches to try before giving up.
         fork_server: run the robot as a fork server (``SORL_BRIDGE_FORK``): each race after
@@ -445,6 +449,7 @@ class TorcsLauncher:
         max_timeouts: int = 3,
         fuel: bool = False,
         damage: bool = False,
+        start_m: float = 25.0,
         handshake_timeout: float = 5.0,
         attempts: int = 3,
         install: TorcsInstall | None = None,
@@ -466,7 +471,9 @@ class TorcsLauncher:
         self._tmp = Path(tempfile.mkdtemp(prefix="sorl-torcs-"))
         self._finalizer = weakref.finalize(self, shutil.rmtree, self._tmp, True)
         self.race_file = self._tmp / "race.xml"
-        self.race_file.write_text(race_xml(self.track, fuel=fuel, damage=damage))
+        self.race_file.write_text(
+            race_xml(self.track, fuel=fuel, damage=damage, start_m=start_m)
+        )
         self.local = copy_local(self.install, self._tmp)
         self.port = port if port is not None else free_port()
         self.process: TorcsProcess | None = None

@@ -18,8 +18,10 @@ from operator import itemgetter
 from typing import Any
 
 __all__ = [
+    "ANGLE_SETS",
     "DEFAULT_ANGLES",
     "IDENTIFIED",
+    "LINEAGE_ANGLES",
     "RESTART",
     "SHUTDOWN",
     "ScrClient",
@@ -34,6 +36,7 @@ __all__ = [
     "parse_groups",
     "parse_init",
     "parse_sensors",
+    "resolve_angles",
 ]
 
 log = logging.getLogger(__name__)
@@ -42,6 +45,27 @@ log = logging.getLogger(__name__)
 DEFAULT_ANGLES: tuple[float, ...] = (
     -90, -75, -60, -45, -30, -20, -15, -10, -5, 0, 5, 10, 15, 20, 30, 45, 60, 75, 90,
 )  # fmt: skip
+
+#: The range-finder angles of the paper's code lineage (``snakeoil3_gym.py`` of gym_torcs and
+#: DDPG-Keras-Torcs): dense straight ahead, so that the car sees a corner coming.
+LINEAGE_ANGLES: tuple[float, ...] = (
+    -45, -19, -12, -7, -4, -2.5, -1.7, -1, -0.5, 0, 0.5, 1, 1.7, 2.5, 4, 7, 12, 19, 45,
+)  # fmt: skip
+
+#: Named sets of range-finder angles: ``scr``, the SCR championship's default (sorl's), and
+#: ``lineage``.
+ANGLE_SETS: dict[str, tuple[float, ...]] = {"scr": DEFAULT_ANGLES, "lineage": LINEAGE_ANGLES}
+
+
+def resolve_angles(angles: str | Sequence[float]) -> tuple[float, ...]:
+    """Range-finder angles from a name of :data:`ANGLE_SETS` or a sequence of degrees."""
+    if isinstance(angles, str):
+        if angles not in ANGLE_SETS:
+            raise ValueError(
+                f"angles must be one of {sorted(ANGLE_SETS)} or 19 numbers, not {angles!r}"
+            )
+        return ANGLE_SETS[angles]
+    return tuple(float(a) for a in angles)
 
 IDENTIFIED = "***identified***"
 SHUTDOWN = "***shutdown***"
