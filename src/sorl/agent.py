@@ -227,6 +227,11 @@ class Agent:
         self._raw = v[self.act_dim :]
         return v[: self.act_dim]
 
+    @property
+    def raw_action(self) -> np.ndarray | None:
+        """The last exploring action before any clip (normalised units; noise included)."""
+        return self._raw
+
     def explore(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
         """Exploring action (normalised) to execute, and per-step gate facts (none here)."""
         return self._explore_norm(_as_obs(obs)), {}

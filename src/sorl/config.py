@@ -222,7 +222,14 @@ class TrainConfig:
     """Without a bar (not a terminal, or progress false): a plain status line every this many
     seconds, in s (0: none)."""
     trace_every: int = 0
-    """Write a per-step trace (position, danger, gate) of every K-th episode to traces/ (0: off)."""
+    """Write a per-step trace (position, speed, actions, danger, gate) of every K-th episode to
+    traces/, and of the best evaluation so far to traces/eval-best.npz (0: off)."""
+    frozen_evals: int = 5
+    """A run is marked frozen once this many consecutive evaluations after the end of its
+    exploration noise drive the same actions (0: never marked)."""
+    eval_marks: tuple[int, ...] = ()
+    """Steps at which evaluations also record their return and whether the car was still going
+    (the endpoints of a shorter max-allowed step), e.g. 1000 2000."""
     ddpg: DDPGConfig = field(default_factory=DDPGConfig)
     td3: TD3Config = field(default_factory=TD3Config)
     sac: SACConfig = field(default_factory=SACConfig)
@@ -384,6 +391,7 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         "checkpoint_every": cfg.checkpoint_every,
         "stop_after_evals": cfg.stop_after_evals,
         "trace_every": cfg.trace_every,
+        "frozen_evals": cfg.frozen_evals,
         "seed": cfg.seed,
     }
     for name, v in nonneg.items():
@@ -396,6 +404,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     if not (cfg.stop_at_unix >= 0 and math.isfinite(cfg.stop_at_unix)):
         raise ConfigError(f"stop_at_unix must be a Unix time >= 0 (0: never), got "
                           f"{cfg.stop_at_unix}")
+    if any(m < 1 for m in cfg.eval_marks):
+        raise ConfigError(f"eval_marks must be steps >= 1, got {list(cfg.eval_marks)}")
     if cfg.eval_every > 0 and cfg.eval_episodes < 1:
         raise ConfigError(
             "eval_episodes must be >= 1 while evaluations are on; pass --eval-episodes N or "

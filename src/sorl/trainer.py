@@ -18,7 +18,8 @@ import numpy as np
 import sorl.checkpoint as checkpoint
 from sorl import interrupt
 from sorl.agent import Agent
-from sorl.config import dump_toml
+from sorl.config import dump_toml, to_dict
+from sorl.diagnostics import SATURATED, digest, exploration_end_step, frozen_since, saturation
 from sorl.errors import EnvError, NonFiniteLossError
 from sorl.runlog import CsvLog, JsonLines, Scalars, read_jsonl
 
@@ -29,6 +30,8 @@ CKPT = Path("checkpoints") / "latest.pkl"
 FIRST_PASS = Path("checkpoints") / "first-pass.pkl"
 #: stop_reason of a run stopped at ``stop_at_unix``: checkpointed, no summary.json, resumable.
 DEADLINE = "deadline"
+#: The trace of the run's best (ungated) evaluation so far, kept when the run traces episodes.
+BEST_EVAL_TRACE = Path("traces") / "eval-best.npz"
 
 
 @dataclasses.dataclass
@@ -52,6 +55,11 @@ class Progress:
     gate_episodes: int = 0
     danger_sum: float = 0.0
     danger_episodes: int = 0
+    # The best ungated evaluation return so far (its trace is BEST_EVAL_TRACE).
+    best_eval: float | None = None
+    # Training episode since which the evaluations repeat one trajectory after exploration
+    # ended (sorl.diagnostics.frozen_since), or None.
+    frozen_episode: int | None = None
 
 
 def episode_seed(seed: int, episode: int, stream: int = 0) -> int:
@@ -70,43 +78,89 @@ def _check_obs(obs: Any, where: str) -> np.ndarray:
 
 
 def evaluate(
-    agent: Agent, env: gym.Env, episodes: int, seed: int, index: int, gate: bool = False
+    agent: Agent,
+    env: gym.Env,
+    episodes: int,
+    seed: int,
+    index: int,
+    gate: bool = False,
+    marks: tuple[int, ...] = (),
+    trace: bool = False,
 ) -> dict[str, Any]:
-    """Deterministic episodes without noise (and, with ``gate``, through the survival gate)."""
-    rets, lens, survived, fired = [], [], [], []
+    """Deterministic episodes without noise (and, with ``gate``, through the survival gate).
+
+    Besides the means it returns ``digest`` (a hash of every executed action: equal digests are
+    the same drive), ``saturated`` (per action component, the fraction of steps whose policy
+    output was at the box's edge), ``distance`` (distance raced, where the env reports it),
+    per step of ``marks`` the return and survival up to that step (``return_at``,
+    ``survived_at``), and with ``trace`` the first episode's per-step ``trace``."""
+    rets, lens, survived, fired, dists = [], [], [], [], []
     failures: list[str] = []  # sim_failure of the episodes the simulator cut short
+    actions: list[np.ndarray] = []
+    sat = np.zeros(agent.act_dim, np.int64)
+    at: dict[int, list[float]] = {m: [] for m in marks}
+    alive_at: dict[int, list[bool]] = {m: [] for m in marks}
+    tr: _Trace | None = None
     for k in range(episodes):
         obs, _ = env.reset(seed=episode_seed(seed, index * 1000 + k, stream=1))
         g = agent.new_gate() if gate else None  # type: ignore[attr-defined]
+        t = _Trace() if trace and k == 0 else None
         ret, n, f = 0.0, 0, 0
+        partial: dict[int, float] = {}
         while True:
             obs = _check_obs(obs, "during evaluation")
             if g is not None:
-                a, hit, _ = agent.gated_policy(obs, g)  # type: ignore[attr-defined]
+                a, hit, d = agent.gated_policy(obs, g)  # type: ignore[attr-defined]
                 f += hit
+                gi = {"danger": d, "fired": hit}
             else:
                 a = agent.act(obs, deterministic=True)
+                gi = {}
+            sat += np.abs(agent.to_norm(a)) >= SATURATED
+            actions.append(a)
             obs, r, term, trunc, info = env.step(a)
             if g is not None:
                 g.reward(float(r))
+            if t is not None:
+                t.add(float(r), gi, info, a, a)
             ret += float(r)
             n += 1
+            if n in at:
+                partial[n] = ret
             if term or trunc:
                 break
+        failed = bool(info.get("sim_failure"))
+        for m in marks:
+            # alive at step m: past it, or at it without having crashed on it
+            alive_at[m].append(not failed and (n > m or (n == m and not term)))
+            at[m].append(partial.get(m, ret))
         rets.append(ret)
         lens.append(n)
-        survived.append(bool(trunc and not term and not info.get("sim_failure")))
-        if info.get("sim_failure"):
+        survived.append(bool(trunc and not term and not failed))
+        if failed:
             failures.append(str(info["sim_failure"]))
+        if "distance" in info:
+            dists.append(float(info["distance"]))
         fired.append(f)
-    return {
+        tr = tr or t
+    out: dict[str, Any] = {
         "return": float(np.mean(rets)),
         "length": float(np.mean(lens)),
         "survived": float(np.mean(survived)),
         "gate_activations": float(np.mean(fired)),
         "returns": rets,
         "sim_failures": failures,
+        "digest": digest(actions),
+        "saturated": saturation(sat, int(sum(lens))),
     }
+    if dists:
+        out["distance"] = round(float(np.mean(dists)), 2)
+    if marks:
+        out["return_at"] = {str(m): float(np.mean(v)) for m, v in at.items()}
+        out["survived_at"] = {str(m): float(np.mean(v)) for m, v in alive_at.items()}
+    if tr is not None:
+        out["trace"] = tr
+    return out
 
 
 def _count_gate(prog: Progress, rec: dict[str, Any]) -> None:
@@ -185,6 +239,9 @@ def run(
     else:
         episodes_log.truncate(0)
         evals_log.truncate(0)
+    # what the frozen mark is computed from (the log, as cut back to the checkpoint)
+    eval_rows = read_jsonl(evals_log.path) if resume else []
+    explore_end = exploration_end_step(to_dict(cfg))
     if prog.first_pass_episode is None:
         # one left by an attempt killed before its next checkpoint, or a run started again:
         # the file exists only for the first pass the progress records
@@ -251,12 +308,14 @@ def run(
                 scalars.add(f"train/{k}", rec.get(k), prog.step)
             scalars.add("time/steps_per_s", bar.steps_per_s(prog), prog.step)
             if cfg.eval_every and prog.episode % cfg.eval_every == 0:
-                last_eval = _eval(agent, eval_env, cfg, prog, evals_log, scalars)
+                last_eval = _eval(agent, eval_env, cfg, prog, evals_log, scalars, rd, eval_rows)
+                prog.frozen_episode = frozen_since(eval_rows, cfg.frozen_evals, explore_end)
                 # the ungated evaluation's gate_activations is 0 by construction
                 prog.last_eval = {
                     k: v
                     for k, v in last_eval.items()
-                    if k not in ("returns", "sim_failures", "gate_activations")
+                    if k in ("return", "length", "survived", "return_gated",
+                             "gate_activations_gated")
                 }
                 if prog.first_pass_episode == prog.episode:
                     save(rd / FIRST_PASS)
@@ -316,6 +375,8 @@ def run(
         "stop_reason": prog.stop_reason,
         "last_eval": prog.last_eval,
         "first_pass_episode": prog.first_pass_episode,
+        "frozen": prog.frozen_episode is not None,
+        "frozen_episode": prog.frozen_episode,
     }
     if agent.survival:
         summary.update(_gate_summary(prog))
@@ -327,25 +388,44 @@ def run(
 
 
 class _Trace:
-    """Per-step record of one episode: position (when the env reports one), danger, gate."""
+    """Per-step record of one episode: reward, danger and gate; where the env reports them
+    (TORCS's sensors), position, distance from the start line (``dist``) and raced
+    (``raced``), speed (km/h), gear, damage and track position; the executed and the proposed
+    action in the env's units (``action``, ``proposed``; for 3-d actions also by name:
+    ``steer``, ``throttle``, ``brake`` and ``p_steer`` ...)."""
 
-    FIELDS = ("reward", "danger", "fired", "x", "y", "dist")
+    FIELDS = ("reward", "danger", "fired", "x", "y", "dist", "raced", "speed", "gear", "damage",
+              "track_pos")  # fmt: skip
+    _SENSORS = ("x", "y", "distFromStart", "distRaced", "speedX", "gear", "damage", "trackPos")
+    ACTION_NAMES = ("steer", "throttle", "brake")
 
     def __init__(self) -> None:
         self.rows: list[tuple[float, ...]] = []
+        self.actions: list[np.ndarray] = []
+        self.proposed: list[np.ndarray] = []
 
-    def add(self, r: float, g: dict[str, Any], info: dict[str, Any]) -> None:
+    def add(self, r: float, g: dict[str, Any], info: dict[str, Any], executed: np.ndarray,
+            proposed: np.ndarray) -> None:  # fmt: skip
         s = info.get("sensors") or {}
         self.rows.append((r, g.get("danger", np.nan), float(g.get("fired", False)),
-                          s.get("x", np.nan), s.get("y", np.nan),
-                          s.get("distFromStart", np.nan)))
+                          *(float(s.get(k, np.nan)) for k in self._SENSORS)))  # fmt: skip
+        self.actions.append(np.asarray(executed, np.float32))
+        self.proposed.append(np.asarray(proposed, np.float32))
 
     def save(self, path: Path) -> None:
         import io
 
         arr = np.asarray(self.rows, np.float64).reshape(-1, len(self.FIELDS))
+        cols: dict[str, np.ndarray] = {k: arr[:, i] for i, k in enumerate(self.FIELDS)}
+        if self.actions:
+            cols["action"] = np.stack(self.actions)
+            cols["proposed"] = np.stack(self.proposed)
+            if cols["action"].shape[1] == len(self.ACTION_NAMES):
+                for i, k in enumerate(self.ACTION_NAMES):
+                    cols[k] = cols["action"][:, i]
+                    cols[f"p_{k}"] = cols["proposed"][:, i]
         buf = io.BytesIO()
-        np.savez_compressed(buf, **{k: arr[:, i] for i, k in enumerate(self.FIELDS)})
+        np.savez_compressed(buf, **cols)
         checkpoint.write_bytes_atomic(path, buf.getvalue())
 
 
@@ -359,12 +439,18 @@ def _episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress,
     term = trunc = False
     info: dict[str, Any] = {}
     trace = _Trace() if cfg.trace_every and prog.episode % cfg.trace_every == 0 else None
+    sat = np.zeros(agent.act_dim, np.int64)
     try:
         while True:
             a, g = agent.explore(obs)
-            next_obs, r, term, trunc, info = env.step(agent.to_env(a))
+            raw = agent.raw_action
+            if raw is not None:
+                sat += np.abs(raw) >= SATURATED  # the actor's tanh at the box's edge
+            executed = agent.to_env(a)
+            next_obs, r, term, trunc, info = env.step(executed)
             if trace is not None:
-                trace.add(float(r), g, info)
+                p = g.get("proposed")
+                trace.add(float(r), g, info, executed, executed if p is None else agent.to_env(p))
             next_obs = _check_obs(next_obs, f"at step {prog.step}")
             agent.observe(obs, a, float(r), next_obs, bool(term), bool(trunc))
             last = term or trunc or (cfg.steps and prog.step + 1 >= cfg.steps)
@@ -404,14 +490,25 @@ def _episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress,
         rec["termination"] = info["termination"]
     if info.get("sim_failure"):
         rec["sim_failure"] = str(info["sim_failure"])
+    rec["saturated"] = saturation(sat, n)
+    # where the episode ended, where the env says (TORCS: distance raced, and the track
+    # coordinate: distance from the start line)
+    if "distance" in info:
+        rec["end_distance"] = round(float(info["distance"]), 2)
+    s = info.get("sensors") or {}
+    if "distFromStart" in s:
+        rec["end_from_start"] = round(float(s["distFromStart"]), 2)
     rec.update(stats)
     return rec
 
 
 def _eval(
-    agent: Agent, env: gym.Env, cfg: Any, prog: Progress, log: JsonLines, scalars: Scalars
+    agent: Agent, env: gym.Env, cfg: Any, prog: Progress, log: JsonLines, scalars: Scalars,
+    run_dir: Path | None = None, rows: list[dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
-    ev = evaluate(agent, env, cfg.eval_episodes, cfg.seed, prog.evals)
+    traced = bool(cfg.trace_every) and run_dir is not None
+    ev = evaluate(agent, env, cfg.eval_episodes, cfg.seed, prog.evals, marks=cfg.eval_marks,
+                  trace=traced)  # fmt: skip
     rec: dict[str, Any] = {
         "eval": prog.evals,
         "episode": prog.episode,
@@ -419,7 +516,21 @@ def _eval(
         "eval_return": ev["return"],
         "eval_length": ev["length"],
         "eval_survived": ev["survived"],
+        "eval_digest": ev["digest"],
+        "eval_saturated": ev["saturated"],
     }
+    if "distance" in ev:
+        rec["eval_distance"] = ev["distance"]
+    if "return_at" in ev:
+        rec["eval_return_at"] = ev["return_at"]
+        rec["eval_survived_at"] = ev["survived_at"]
+    trace = ev.pop("trace", None)
+    if trace is not None and run_dir is not None and (
+        prog.best_eval is None or ev["return"] > prog.best_eval
+    ):
+        trace.save(run_dir / BEST_EVAL_TRACE)
+    if prog.best_eval is None or ev["return"] > prog.best_eval:
+        prog.best_eval = ev["return"]
     failures = list(ev["sim_failures"])
     if agent.survival:
         evg = evaluate(agent, env, cfg.eval_episodes, cfg.seed, prog.evals, gate=True)
@@ -441,6 +552,8 @@ def _eval(
     prog.evals += 1
     prog.eval_lines += 1
     log.write(rec)
+    if rows is not None:
+        rows.append(rec)
     scalars.add("eval/return", ev["return"], prog.step)
     scalars.add("eval/survived", ev["survived"], prog.step)
     if agent.survival:
@@ -549,6 +662,8 @@ class _Monitor:
             if self._ev.get("return_gated") is not None:
                 ev += f"{'/' if bar else ' gated '}{self._ev['return_gated']:.1f}"
             parts.append(ev)
+        if prog.frozen_episode is not None:
+            parts.append(f"FROZEN since ep {prog.frozen_episode}")
         # no ETA from the first steps: their time is mostly JAX compiling, not the run's pace
         settled = prog.step - self._step0 >= 1000
         left = None if total is None or not settled else max(total - prog.step, 0) / rate

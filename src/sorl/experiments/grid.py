@@ -99,7 +99,9 @@ _OWNED = {
 }  # fmt: skip
 # Bookkeeping settings added after results were committed: left out of the run ids and the plan
 # hash, so those results stay valid (a new setting would otherwise change every hash).
-_ADDED_BOOKKEEPING = ("log_every_s", "checkpoint_minutes", "stop_at_unix")
+_ADDED_BOOKKEEPING = (
+    "log_every_s", "checkpoint_minutes", "stop_at_unix", "frozen_evals", "eval_marks",
+)  # fmt: skip
 _ADDED_SETTINGS = (
     ("ddpg", "critic", "concat"),
     ("ddpg", "store_unclipped", False),

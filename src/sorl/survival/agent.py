@@ -237,7 +237,7 @@ class SurvivalAgent(Agent):
         self._ep_fired += fired
         if math.isfinite(d):  # a Python float: no NumPy call per step
             self._ep_d.append(d)
-        return executed, {"fired": fired, "danger": d}
+        return executed, {"fired": fired, "danger": d, "proposed": self._proposed}
 
     def gated_policy(self, obs: np.ndarray, gate: Gate) -> tuple[np.ndarray, bool, float]:
         """Deterministic action through ``gate``, in environment units (the caller passes each
