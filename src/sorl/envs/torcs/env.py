@@ -103,8 +103,8 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
     **Termination** (``info["termination"]``): ``"off_track"`` |trackPos| > 1 (``off_track=
     "lineage"``: or any range finder < 0); ``"stuck"`` speedX < ``stuck_speed_kmh`` for
     ``stuck_steps`` steps after the first ``stuck_grace_steps`` (``stuck="lineage"``: one step
-    of the lineage's progress v_x cos θ − |v_x sin θ| − v_x |trackPos| below
-    ``stuck_speed_kmh`` after step ``stuck_grace_steps`` + 1); ``"collision"`` contact flags or
+    of progress v_x cos θ below ``stuck_speed_kmh`` after step ``stuck_grace_steps`` + 1, as
+    gym_torcs tests it); ``"collision"`` contact flags or
     a damage increase; ``"backwards"`` |angle| > π/2 while moving faster than
     ``stuck_speed_kmh`` for ``backwards_steps`` steps (``backwards="lineage"``: one step of
     cos θ < 0 at any speed); ``"race_ended"`` TORCS ended the race (``***shutdown***``).
@@ -522,10 +522,11 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
                 if self._steps > self.stuck_grace_steps and self._slow >= self.stuck_steps:
                     termination = "stuck"
             else:
-                # gym_torcs counts its steps from 0 and tests before counting this one
-                progress = along - abs(vx * math.sin(angle)) - vx * abs(pos)
+                # gym_torcs counts its steps from 0 and tests before counting this one; its
+                # progress is v_x cos θ, the paper's reward A (DDPG-Keras-Torcs's commented-out
+                # copy would take its own reward, which also falls with |trackPos|)
                 late = self._steps > self.stuck_grace_steps + 1
-                if late and progress < self.stuck_speed_kmh:
+                if late and along < self.stuck_speed_kmh:
                     termination = "stuck"
             if self.backwards == "sorl":
                 moving_back = abs(angle) > math.pi / 2 and abs(vx) > self.stuck_speed_kmh
