@@ -77,8 +77,8 @@ def test_report_from_hand_made_runs(tmp_path: Path) -> None:
     assert "test CPU" in text and "`sorl reproduce mini`" in text
     # a failed run and every run directory are named with their variant and seed
     assert f"`{base[2].run_id}` (mini:ddpg, seed 2): failed: EnvError: boom" in text
-    assert f"| `{base[2].run_id}` | mini:ddpg | 2 | failed | 0 |" in text
-    assert f"| `{so[0].run_id}` | mini:so-ddpg | 0 | done | 6 |" in text
+    assert f"| `{base[2].run_id}` | mini:ddpg | 2 | failed | 0 | — |" in text
+    assert f"| `{so[0].run_id}` | mini:so-ddpg | 0 | done | 6 | — |" in text
     assert re.search(r"\| so-ddpg \| 3/3 \| 3/3 \| 2 \[2, 2\]", text)
     assert re.search(r"\| ddpg \| 2/3 \(1 failed\) \| 0/2 \| ≥ 6 \[6, 6\] \(2 censored", text)
     assert not re.search(r"\bnan\b|\binf\b", text, re.IGNORECASE)

@@ -7,13 +7,20 @@ from __future__ import annotations
 
 import json
 import math
+import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from sorl import diagnostics
 from sorl.experiments import metrics
 from sorl.experiments.manifest import ResultsError, read_manifest, run_variants
 from sorl.runlog import read_jsonl
+
+#: How many identical evaluations after exploration's end make a run *frozen*
+#: (:func:`sorl.diagnostics.frozen_since`) when its config does not say (``frozen_evals``: runs
+#: logged before the setting).
+FROZEN_K = 5
 
 
 @dataclass
@@ -33,6 +40,8 @@ class Run:
     #: and its seed; the run id alone names only algorithm, reward, label and seed.
     names: list[str] = field(default_factory=list)
     seed: int | None = None
+    #: The run's ``config.toml`` (nested, as written by the trainer); empty when absent.
+    config: dict[str, Any] = field(default_factory=dict)
 
     @property
     def label(self) -> str:
@@ -44,6 +53,14 @@ def _json(p: Path) -> dict[str, Any]:
     try:
         return json.loads(p.read_text())
     except (OSError, json.JSONDecodeError):
+        return {}
+
+
+def _toml(p: Path) -> dict[str, Any]:
+    try:
+        with p.open("rb") as f:
+            return tomllib.load(f)
+    except (OSError, tomllib.TOMLDecodeError):
         return {}
 
 
@@ -59,8 +76,14 @@ def load_run(results: Path, run_id: str, target: float, budget: int) -> Run:
     else:
         state = "missing"
     r = Run(run_id, d, state, read_jsonl(d / "episodes.jsonl"), read_jsonl(d / "evals.jsonl"),
-            _json(d / "summary.json"), _json(d / "speed.json"), list(status.get("errors", [])))
+            _json(d / "summary.json"), _json(d / "speed.json"), list(status.get("errors", [])),
+            config=_toml(d / "config.toml"))
     r.m = metrics.run_metrics(r.episodes, r.evals, target, budget)
+    # frozen: the same evaluation k times or more since exploration ended (None: not), with the
+    # run's own k, as its summary.json says
+    k = int(r.config.get("frozen_evals", FROZEN_K))
+    r.m["frozen_episode"] = diagnostics.frozen_since(
+        r.evals, k, diagnostics.exploration_end_step(r.config))
     return r
 
 

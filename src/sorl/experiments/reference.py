@@ -2,6 +2,7 @@
 (:func:`sorl.envs.torcs.controllers.pcontroller`) driven for one episode of the grid's env.
 
     python -m sorl.experiments.reference --reward paper-a --steps 3000 --target-kmh 80
+    python -m sorl.experiments.reference --setting lineage --reward paper-a --steps 3000
 
 TORCS is deterministic, so one episode per setting is the measurement. The numbers go into the
 grid files by hand, once, before any learning run (they are never tuned after results).
@@ -56,9 +57,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--reward", default="paper-a")
     p.add_argument("--steps", type=int, default=3000, help="max_episode_steps")
     p.add_argument("--target-kmh", type=float, default=80.0)
+    p.add_argument("--setting", choices=("sorl", "lineage"), default="sorl",
+                   help="the env's TORCS setting: sorl's defaults, or the lineage's "
+                   "(experiments/recipes/torcs-lineage-env.toml)")  # fmt: skip
     ns = p.parse_args(argv)
+    extra: dict[str, Any] = {}
+    if ns.setting == "lineage":
+        from sorl.envs.torcs.env import LINEAGE
+
+        extra = dict(LINEAGE)
     res = reference_return(
-        ns.env, ns.target_kmh, track=ns.track, reward=ns.reward, max_episode_steps=ns.steps
+        ns.env, ns.target_kmh, track=ns.track, reward=ns.reward, max_episode_steps=ns.steps,
+        **extra,
     )
     print(json.dumps(res))
     return 0

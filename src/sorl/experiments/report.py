@@ -16,8 +16,17 @@ from typing import Any
 from sorl.experiments import stats
 from sorl.experiments.claims import claim_verdicts
 from sorl.experiments.facts import git_commit, machine
-from sorl.experiments.figures import fig_convergence, fig_curves, fig_track_map
-from sorl.experiments.loading import load_results
+from sorl.experiments.figures import (
+    CORNER_RADIUS_M,
+    fig_convergence,
+    fig_curves,
+    fig_end_distance,
+    fig_eval_returns,
+    fig_speed_distance,
+    fig_track_map,
+    track_geometry,
+)
+from sorl.experiments.loading import FROZEN_K, VariantData, load_results
 from sorl.experiments.tables import (
     fmt,
     generalisation_rows,
@@ -30,6 +39,52 @@ from sorl.experiments.tables import (
 
 #: A results directory's plain-words reading of its report, shown under the claims when present.
 FINDINGS = "FINDINGS.md"
+
+
+def grid_track(results: Path, g: dict[str, Any]) -> str | None:
+    """The TORCS track a grid's runs drive (``env_kwargs.track`` of its first run's
+    ``config.toml`` found), or None."""
+    for rid in next(iter(g["variants"].values()))["runs"]:
+        cfg = results / "runs" / rid / "config.toml"
+        if cfg.exists():
+            from sorl.config import load_toml
+
+            return load_toml(cfg).get("env_kwargs", {}).get("track")
+    return None
+
+
+def explain_lines(gname: str, vs: dict[str, VariantData], track: str | None,
+                  figs: Path) -> list[str]:
+    """What explains the grid's runs: every evaluation's return, where training episodes end
+    and the speed of each variant's best evaluation along the track, each figure with a line
+    saying what it shows; a figure without data (runs logged before its fields) is left out."""
+    lines: list[str] = []
+    p = fig_eval_returns(gname, vs, figs)
+    if p is not None:
+        lines += ["Return of every evaluation, per seed (not the running max). A run is "
+                  f"*frozen* (runs table) when its last {FROZEN_K} or more evaluations after "
+                  "exploration "
+                  "ended drove the same trajectory (the same executed actions; for runs logged "
+                  "before the actions' digest, the same return and length).", "",
+                  f"![{p.stem}](figures/{p.name})", ""]
+    p = fig_end_distance(gname, vs, track, figs)
+    if p is not None:
+        lines += ["Where the training episodes ended along the track (TORCS's distFromStart "
+                  "at the last step, every episode: crashes and time-limit ends), before the "
+                  "start line negative.", "", f"![{p.stem}](figures/{p.name})", ""]
+    p, note = fig_speed_distance(gname, vs, track, figs)
+    if p is not None:
+        lines += ["Speed along the track in the best evaluation of each variant (the run with "
+                  "the largest best evaluation return that logged its trace), before the start "
+                  "line negative.", "", f"![{p.stem}](figures/{p.name})", ""]
+        length, corners, _why = track_geometry(track)
+        if corners:
+            cs = ", ".join(f"{c[3]} r {c[2]:.0f} m at {c[0]:.0f}-{c[1]:.0f} m" for c in corners)
+            lines += [f"Corners of `{track}` of radius ≤ {CORNER_RADIUS_M:.0f} m (shaded; "
+                      f"length {length:.0f} m): {cs}.", ""]
+        if note:
+            lines += [note, ""]
+    return lines
 
 
 def write_report(results: Path, reps: int | None = None) -> Path:
@@ -105,16 +160,10 @@ def write_report(results: Path, reps: int | None = None) -> Path:
         for fig in (fig_curves(gname, vs, figs), fig_convergence(gname, vs, figs)):
             if fig is not None:
                 lines += [f"![{fig.stem}](figures/{fig.name})", ""]
+        lines += explain_lines(gname, vs, grid_track(results, g), figs)
     track = None
     for g in m["grids"].values():
-        for rid in next(iter(g["variants"].values()))["runs"]:
-            cfg = results / "runs" / rid / "config.toml"
-            if cfg.exists():
-                from sorl.config import load_toml
-
-                track = load_toml(cfg).get("env_kwargs", {}).get("track")
-                break
-        if track:
+        if track := grid_track(results, g):
             break
     p, note = fig_track_map(grids, track, figs)
     lines += ["## Track map", ""]

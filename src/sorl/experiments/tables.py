@@ -65,10 +65,11 @@ def variant_table(variants: dict[str, VariantData], reps: int) -> list[str]:
 def secondary_table(variants: dict[str, VariantData]) -> list[str]:
     """Descriptive endpoints per variant, no verdict (docs/metrics.md): how many runs had an
     evaluation at R* (survival not required) and the median episodes to the first, the best
-    evaluation return (median over runs, and the best run's), gated for SO variants."""
+    evaluation return (median over runs, and the best run's), gated for SO variants, and how
+    many runs froze into one repeated evaluation (:func:`sorl.diagnostics.frozen_since`)."""
     rows = ["| variant | reached R* in an evaluation | episodes to the first, median "
             "| best evaluation return, median [best run] | best gated evaluation return, median "
-            "[best run] |", "|---|---|---|---|---|"]
+            "[best run] | frozen runs |", "|---|---|---|---|---|---|"]
 
     def med_best(xs: list[float]) -> str:
         xs = [x for x in xs if math.isfinite(x)]
@@ -77,7 +78,7 @@ def secondary_table(variants: dict[str, VariantData]) -> list[str]:
     for v in variants.values():
         done = v.done
         if not done:
-            rows.append(f"| {v.name} | — | — | — | — |")
+            rows.append(f"| {v.name} | — | — | — | — | — |")
             continue
         first = [r.m["first_target_episode"] for r in done
                  if r.m.get("first_target_episode") is not None]
@@ -86,7 +87,7 @@ def secondary_table(variants: dict[str, VariantData]) -> list[str]:
         rows.append(f"| {v.name} | {len(first)}/{len(done)} | "
                     f"{f'{np.median(first):.0f}' if first else '—'} | "
                     f"{med_best([r.m.get('best_eval_return', math.nan) for r in done])} | "
-                    f"{gated} |")
+                    f"{gated} | {sum(frozen(r) is not None for r in done)}/{len(done)} |")
     return rows
 
 
@@ -177,11 +178,27 @@ def speed_rows(
     return rows, ratios
 
 
+def frozen(r: Run) -> int | None:
+    """The training episode from which run ``r``'s evaluations repeat one trajectory (its
+    ``frozen_episode`` metric), or None."""
+    f = r.m.get("frozen_episode")
+    return None if f is None else int(f)
+
+
+def frozen_cell(r: Run) -> str:
+    """``frozen since episode N`` for a frozen run, else —."""
+    f = frozen(r)
+    return "—" if f is None else f"frozen since episode {f}"
+
+
 def runs_table(grids: dict[str, dict[str, VariantData]]) -> list[str]:
     """Every planned run once, by id, with what it is (its ``grid:variant`` names and seed),
-    its state and the episodes it logged: the run id names only algorithm, reward, label and
-    seed, so two arms of a grid can look alike (docs/reproduce.md, "Run ids")."""
-    rows = ["| run id | grid:variant | seed | state | episodes |", "|---|---|---|---|---|"]
+    its state, the episodes it logged and whether it froze (its last
+    :data:`~sorl.experiments.loading.FROZEN_K` or more evaluations after exploration ended
+    drove one trajectory): the run id names only algorithm, reward, label and seed, so two
+    arms of a grid can look alike (docs/reproduce.md, "Run ids")."""
+    rows = ["| run id | grid:variant | seed | state | episodes | frozen |",
+            "|---|---|---|---|---|---|"]
     seen: set[str] = set()
     for vs in grids.values():
         for v in vs.values():
@@ -191,7 +208,7 @@ def runs_table(grids: dict[str, dict[str, VariantData]]) -> list[str]:
                 seen.add(r.run_id)
                 seed = "—" if r.seed is None else r.seed
                 rows.append(f"| `{r.run_id}` | {r.label or '—'} | {seed} | {r.state} | "
-                            f"{len(r.episodes)} |")
+                            f"{len(r.episodes)} | {frozen_cell(r)} |")
     return rows
 
 

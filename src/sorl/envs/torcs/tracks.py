@@ -23,6 +23,7 @@ import numpy as np
 __all__ = [
     "TrackInfo",
     "TrackOutline",
+    "corners",
     "data_dir",
     "list_tracks",
     "resolve_track",
@@ -373,3 +374,34 @@ def track_outline(track: str | TrackInfo, spacing: float = 2.0) -> TrackOutline:
     if spacing <= 0:
         raise ValueError("spacing must be positive")
     return _outline(info.path, float(spacing))
+
+
+#: A corner as :func:`corners` gives it: (start m, end m, smallest radius m, "left" | "right").
+Corner = tuple[float, float, float, str]
+
+
+@functools.lru_cache(maxsize=16)
+def _corners(path: Path, max_radius: float) -> tuple[Corner, ...]:
+    pieces, _ = _pieces(_load_xml(path))
+    out: list[Corner] = []
+    s = 0.0
+    for p in pieces:
+        if p.kind in ("lft", "rgt") and 0.0 < p.radius <= max_radius:
+            side = "left" if p.kind == "lft" else "right"
+            if out and out[-1][3] == side and abs(out[-1][1] - s) < 1e-6:
+                start, _end, r, _side = out[-1]
+                out[-1] = (start, s + p.length, min(r, p.radius), side)
+            else:
+                out.append((s, s + p.length, p.radius, side))
+        s += p.length
+    return tuple(out)
+
+
+def corners(track: str | TrackInfo, max_radius: float = 150.0) -> list[Corner]:
+    """The curves of ``track`` with a centre-line radius of at most ``max_radius`` m, in order
+    along the centre line: ``(start_m, end_m, radius_m, "left" | "right")``, distances from the
+    start line (TORCS's ``distFromStart``). Adjacent curved segments turning the same way are
+    merged into one corner, whose radius is the smallest of its segments (a spiral's radius is
+    taken at each of its profile steps); a corner that runs over the start line stays two."""
+    info = track if isinstance(track, TrackInfo) else resolve_track(track)
+    return list(_corners(info.path, float(max_radius)))
