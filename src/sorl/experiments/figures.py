@@ -190,26 +190,31 @@ def fig_track_map(variants: dict[str, dict[str, VariantData]], track: str | None
     return p, note
 
 
-def fig_km(gname: str, c: dict[str, Any], variants: dict[str, VariantData], out: Path
-           ) -> Path | None:
+def fig_km(gname: str, c: dict[str, Any], variants: dict[str, VariantData], out: Path, *,
+           arms: dict[str, tuple[list[float], list[bool]]] | None = None,
+           event: str = "converged", file: str | None = None) -> Path | None:
     """Kaplan-Meier curves of P(not yet converged) per arm of a survival claim, one step curve
-    each, censored runs as + marks on their curve."""
+    each, censored runs as + marks on their curve. ``arms`` (times, event flags per variant)
+    draws another event instead, named by ``event`` (e.g. "escaped": a paired claim's time to
+    escape), into ``file``."""
     names = list(dict.fromkeys(n for p in c["pairs"] for n in p))
     vs = [variants[n] for n in names if variants[n].done]
+    if arms is not None:
+        vs = [variants[n] for n in names if arms.get(n) and arms[n][0]]
     if not vs:
         return None
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=110)
     horizon = max(v.budget for v in vs)
     for i, v in enumerate(vs):
-        t, conv = v.conv()
+        t, conv = v.conv() if arms is None else arms[v.name]
         x, s = ss.km_steps(t, conv, horizon)
         col = _COLOURS[i % len(_COLOURS)]
         # arms that never converge share the line at 1: each its own dash, the first widest,
         # so that none hides another
         ax.step(x, s, where="post", color=col, lw=1.6 + 1.2 * (len(vs) - 1 - i) / max(len(vs), 1),
                 ls=("-", "--", ":", "-.")[i % 4], zorder=2 + i,
-                label=f"{v.name} ({sum(conv)}/{len(conv)} converged)")
+                label=f"{v.name} ({sum(conv)}/{len(conv)} {event})")
         cens = np.asarray([ti for ti, k in zip(t, conv, strict=True) if not k], np.float64)
         if cens.size:
             ax.plot(cens, ss.survival(t, conv, cens), ls="none", marker="+", ms=10, mew=1.4,
@@ -217,12 +222,12 @@ def fig_km(gname: str, c: dict[str, Any], variants: dict[str, VariantData], out:
     ax.set_xlim(0, horizon * 1.02)
     ax.set_ylim(-0.02, 1.05)
     ax.set_xlabel("training episodes")
-    ax.set_ylabel("P(not yet converged)")
+    ax.set_ylabel(f"P(not yet {event})")
     ax.set_title(f"{gname}, claim {c['id']}: Kaplan-Meier, censored at H = {horizon} (+)",
                  fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="lower left")
-    return _save(fig, out / f"{gname}-km-claim{c['id']}.png")
+    return _save(fig, out / (file or f"{gname}-km-claim{c['id']}.png"))
 
 
 # -- what explains a run ----------------------------------------------------------------------

@@ -71,6 +71,8 @@ _TOP = {
     "env": str,
     "env_kwargs": dict,
     "seeds": int,
+    "first_seed": int,
+    "pairing": str,
     "episodes": int,
     "eval_every": int,
     "eval_episodes": int,
@@ -84,13 +86,24 @@ _TOP = {
     "claim": list,
     "preset": dict,
 }
-_PRESET_KEYS = set(_TOP) - {"name", "variant", "claim", "preset", "title", "include", "in_all"}
+# ``pairing`` belongs with the claims that use it: the grid file's own, not a preset's or a
+# recipe's.
+_PRESET_KEYS = set(_TOP) - {"name", "variant", "claim", "preset", "title", "include", "in_all",
+                            "pairing"}
 # What a recipe (an included file) may hold: the shared setting, not what names a grid.
-_RECIPE_KEYS = set(_TOP) - {"name", "title", "variant", "claim", "in_all"}
+_RECIPE_KEYS = set(_TOP) - {"name", "title", "variant", "claim", "in_all", "pairing"}
 _VARIANT_KEYS = {"name", "algo", "reward", "settings", "label"}
-_CLAIM_KEYS = {"id", "text", "kind", "pairs", "variants", "baseline", "alpha", "correction"}
-_CLAIM_KINDS = ("faster", "insensitive", "survival")
+_CLAIM_KEYS = {"id", "text", "kind", "pairs", "variants", "baseline", "alpha", "correction",
+               "endpoints", "escape_m"}
+_CLAIM_KINDS = ("faster", "insensitive", "survival", "paired")
 _CORRECTIONS = ("holm", "none")
+#: How the arms of a grid are paired (``pairing``): "seed", the runs of one seed (their random
+#: streams are shared, docs/survival.md) form a pair.
+_PAIRINGS = ("seed",)
+#: The endpoints a ``paired`` claim may test (docs/metrics.md, "Paired design").
+PAIRED_ENDPOINTS = ("escape", "converged")
+# Claim kinds whose verdict rule (alpha, correction) is fixed in the grid file.
+_RULED = ("survival", "paired")
 # Settings the grid structure owns: giving them in [settings] would silently fight the grid.
 _OWNED = {
     "algo", "env", "env_kwargs", "seed", "episodes", "steps", "run_dir", "eval_every",
@@ -142,17 +155,24 @@ class Claim:
     pairs: tuple[tuple[str, str], ...] = ()
     variants: tuple[str, ...] = ()
     baseline: str = ""
-    # "survival": the verdict rule, fixed in the grid file (docs/metrics.md)
+    # "survival" and "paired": the verdict rule, fixed in the grid file (docs/metrics.md)
     alpha: float = 0.05
     correction: str = "holm"
+    # "paired": what each (arm, baseline) pair is tested on, and the distance an evaluation
+    # must race for the "escape" endpoint (m)
+    endpoints: tuple[str, ...] = ()
+    escape_m: float | None = None
 
     def plan(self) -> dict[str, Any]:
         """What the plan hash sees: the rule fields only where they mean something, so that
         grids written before them keep their hash."""
         d = dataclasses.asdict(self)
-        if self.kind != "survival":
+        if self.kind not in _RULED:
             d.pop("alpha")
             d.pop("correction")
+        if self.kind != "paired":
+            d.pop("endpoints")
+            d.pop("escape_m")
         return d
 
 
@@ -194,6 +214,14 @@ class Grid:
     #: Tracks each run that converges is evaluated on (sorl.experiments.generalise); not part of
     #: what a run computes, so not of its id or the plan.
     generalise: tuple[str, ...] = ()
+    #: The first seed: runs use seeds first_seed .. first_seed + seeds - 1.
+    first_seed: int = 0
+    #: How arms are paired for ``paired`` claims: "seed" (the runs of one seed), or None.
+    pairing: str | None = None
+
+    def seed_list(self) -> list[int]:
+        """The seeds of every variant, in order."""
+        return list(range(self.first_seed, self.first_seed + self.seeds))
 
     def target_for(self, v: Variant) -> float:
         """R* of variant ``v`` (by its reward; ``default`` when the env has no reward option)."""
@@ -205,23 +233,28 @@ class Grid:
 
     def runs(self) -> list[RunSpec]:
         """Every (variant, seed) run, in a stable order (variant, then seed)."""
-        return [self._run(v, s) for v in self.variants for s in range(self.seeds)]
+        return [self._run(v, s) for v in self.variants for s in self.seed_list()]
 
     def _run(self, v: Variant, seed: int) -> RunSpec:
         cfg = _run_config(self, v, seed)
         return RunSpec(run_id(cfg), self.name, v.name, seed, cfg)
 
     def plan_hash(self) -> str:
-        """Hash of what the grid means (the configs of seed 0 of every variant and the claims):
-        comments and layout of the file do not change it; another preset or setting does."""
-        data = {
+        """Hash of what the grid means (the configs of the first seed of every variant, the
+        claims and the pairing): comments and layout of the file do not change it; another
+        preset, setting or first seed does. The pairing enters only when there is one, so that
+        grids written before it keep their hash."""
+        data: dict[str, Any] = {
             "runs": [
-                {k: c for k, c in _run_config(self, v, 0).items() if k not in _ADDED_BOOKKEEPING}
+                {k: c for k, c in _run_config(self, v, self.first_seed).items()
+                 if k not in _ADDED_BOOKKEEPING}
                 for v in self.variants
             ],
             "variants": [v.name for v in self.variants],
             "claims": [c.plan() for c in self.claims],
         }
+        if self.pairing is not None:
+            data["pairing"] = self.pairing
         return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -388,6 +421,7 @@ def load_grid(name: str, preset: str = "paper", seeds: int | None = None) -> Gri
             raise GridError(f"{where}: missing field {req!r}")
     ints = {
         "seeds": (data.get("seeds", 5), 1),
+        "first_seed": (data.get("first_seed", 0), 0),
         "episodes": (data.get("episodes", 0), 1),
         "eval_every": (data.get("eval_every", 10), 1),
         "eval_episodes": (data.get("eval_episodes", 1), 1),
@@ -426,6 +460,15 @@ def load_grid(name: str, preset: str = "paper", seeds: int | None = None) -> Gri
             raise GridError(f"{where}: variant {v.name!r} trains on {key!r} but target has no "
                             f"{key!r} entry (R* per reward)")
     claims = [_claim(where, i, c, set(names)) for i, c in enumerate(data.get("claim", []))]
+    pairing = data.get("pairing")
+    if pairing is not None and pairing not in _PAIRINGS:
+        raise GridError(f"{where}: pairing must be one of {', '.join(_PAIRINGS)}, got "
+                        f"{pairing!r}")
+    for c in claims:
+        if c.kind == "paired" and pairing != "seed":
+            raise GridError(f"{where}: claim {c.id} is 'paired' but the grid pairs no runs; add "
+                            "pairing = \"seed\" at the top of the file (arms of one seed share "
+                            "their random streams)")
     g = Grid(
         generalise=_generalise_tracks(where, data),
         name=str(data["name"]),
@@ -447,6 +490,8 @@ def load_grid(name: str, preset: str = "paper", seeds: int | None = None) -> Gri
         claims=claims,
         file_sha256=hashlib.sha256(raw_bytes).hexdigest(),
         includes=includes,
+        first_seed=ints["first_seed"][0],
+        pairing=pairing,
     )
     g.runs()  # builds every config: a bad setting fails here, naming the variant
     return g
@@ -576,10 +621,12 @@ def _claim(where: str, i: int, c: Any, names: set[str]) -> Claim:
         raise GridError(f"{w}: a 'faster' claim needs pairs = [[improved, baseline], ...]")
     if c["kind"] == "insensitive" and (len(variants) < 2 or not baseline):
         raise GridError(f"{w}: an 'insensitive' claim needs variants (>= 2) and a baseline")
-    if c["kind"] == "survival" and not pairs:
-        raise GridError(f"{w}: a 'survival' claim needs pairs = [[arm, baseline], ...]")
-    if c["kind"] != "survival" and ("alpha" in c or "correction" in c):
-        raise GridError(f"{w}: alpha and correction belong to a 'survival' claim; remove them")
+    if c["kind"] in _RULED and not pairs:
+        raise GridError(f"{w}: a {c['kind']!r} claim needs pairs = [[arm, baseline], ...]")
+    if c["kind"] not in _RULED and ("alpha" in c or "correction" in c):
+        raise GridError(f"{w}: alpha and correction belong to a 'survival' claim or a "
+                        "'paired' one; remove them")
+    endpoints, escape_m = _paired_fields(w, c)
     alpha = c.get("alpha", 0.05)
     if isinstance(alpha, bool) or not isinstance(alpha, (int, float)) or not 0 < alpha < 1:
         raise GridError(f"{w}: alpha must be a number between 0 and 1, got {alpha!r}")
@@ -588,7 +635,34 @@ def _claim(where: str, i: int, c: Any, names: set[str]) -> Claim:
         raise GridError(f"{w}: correction must be one of {', '.join(_CORRECTIONS)}, got "
                         f"{correction!r}")
     return Claim(int(c["id"]), str(c["text"]), str(c["kind"]), pairs, variants, baseline,  # type: ignore[arg-type]
-                 float(alpha), str(correction))
+                 float(alpha), str(correction), endpoints, escape_m)
+
+
+def _paired_fields(w: str, c: dict[str, Any]) -> tuple[tuple[str, ...], float | None]:
+    """A claim's ``endpoints`` and ``escape_m``: given for a ``paired`` claim only, the
+    endpoints a non-empty list from :data:`PAIRED_ENDPOINTS`, ``escape_m`` (m) a positive
+    number exactly when "escape" is one of them."""
+    if c["kind"] != "paired":
+        if "endpoints" in c or "escape_m" in c:
+            raise GridError(f"{w}: endpoints and escape_m belong to a 'paired' claim; remove "
+                            "them")
+        return (), None
+    eps = c.get("endpoints")
+    if (not isinstance(eps, list) or not eps or any(e not in PAIRED_ENDPOINTS for e in eps)
+            or len(set(eps)) != len(eps)):
+        raise GridError(f"{w}: a 'paired' claim needs endpoints, a list of distinct names from "
+                        f"{', '.join(PAIRED_ENDPOINTS)}, got {eps!r}")
+    esc = c.get("escape_m")
+    if "escape" in eps:
+        if (isinstance(esc, bool) or not isinstance(esc, (int, float)) or not math.isfinite(esc)
+                or esc <= 0):
+            raise GridError(f"{w}: the 'escape' endpoint needs escape_m, the distance (m) an "
+                            f"evaluation must race, a number > 0; got {esc!r}")
+        return tuple(eps), float(esc)
+    if esc is not None:
+        raise GridError(f"{w}: escape_m belongs to the 'escape' endpoint; add it to endpoints "
+                        "or remove escape_m")
+    return tuple(eps), None
 
 
 def load_grids(which: str, preset: str, seeds: int | None = None) -> list[Grid]:

@@ -122,7 +122,8 @@ def load_results(results: Path) -> tuple[dict[str, Any], dict[str, dict[str, Var
         grids[gname] = {}
         for vname, v in g["variants"].items():
             runs = []
-            for seed, rid in enumerate(v["runs"]):  # a variant's runs are listed by seed
+            # a variant's runs are listed by seed, from the grid's first seed
+            for seed, rid in enumerate(v["runs"], start=int(g.get("first_seed", 0))):
                 if rid not in cache:
                     cache[rid] = load_run(results, rid, float(v["target"]), int(g["episodes"]))
                     cache[rid].names, cache[rid].seed = names.get(rid, []), seed

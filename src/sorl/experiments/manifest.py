@@ -16,7 +16,7 @@ from typing import Any
 
 from sorl.checkpoint import write_bytes_atomic
 from sorl.errors import SorlError
-from sorl.experiments.grid import Grid
+from sorl.experiments.grid import Claim, Grid
 
 MANIFEST = "manifest.json"
 MANIFEST_VERSION = 1
@@ -66,14 +66,27 @@ def _grid_entry(g: Grid) -> dict[str, Any]:
             }
             for v in g.variants
         },
-        "claims": [
-            {"id": c.id, "text": c.text, "kind": c.kind, "pairs": [list(p) for p in c.pairs],
-             "variants": list(c.variants), "baseline": c.baseline,
-             **({"alpha": c.alpha, "correction": c.correction} if c.kind == "survival" else {})}
-            for c in g.claims
-        ],
+        "claims": [_claim_entry(c) for c in g.claims],
     })
+    # the seeds' start and the pairing only when the grid sets them: manifests of grids
+    # written before them keep their contents
+    if g.first_seed:
+        entry["first_seed"] = g.first_seed
+    if g.pairing is not None:
+        entry["pairing"] = g.pairing
     return entry
+
+
+def _claim_entry(c: Claim) -> dict[str, Any]:
+    """A claim as the report reads it: its comparison and, where it has one, its rule."""
+    d: dict[str, Any] = {"id": c.id, "text": c.text, "kind": c.kind,
+                         "pairs": [list(p) for p in c.pairs], "variants": list(c.variants),
+                         "baseline": c.baseline}
+    if c.kind in ("survival", "paired"):
+        d.update(alpha=c.alpha, correction=c.correction)
+    if c.kind == "paired":
+        d.update(endpoints=list(c.endpoints), escape_m=c.escape_m)
+    return d
 
 
 def _rel(p: Path) -> str:

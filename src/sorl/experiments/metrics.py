@@ -112,6 +112,21 @@ def first_target_episode(evals: Records, target: float) -> int | None:
     return None
 
 
+def escape_episode(evals: Records, metres: float, horizon: int) -> int | None:
+    """Training episodes done before the first evaluation (noise-free, gate-free) by the
+    horizon that raced at least ``metres`` (``eval_distance``; on TORCS: the car got that far
+    along the track, e.g. past a corner); None if none did. Evaluations the simulator cut
+    short (``sim_failure``) and ones that logged no distance never count."""
+    for e in evals:
+        d, ep = e.get("eval_distance"), e.get("episode")
+        if (d is None or ep is None or e.get("sim_failure") or int(ep) > horizon
+                or not math.isfinite(float(d))):
+            continue
+        if float(d) >= metres:
+            return int(ep)
+    return None
+
+
 def best_eval_return(evals: Records, key: str = "eval_return") -> float:
     """The largest evaluation return (``key``: ``eval_return_gated`` for the gated ones); NaN
     with none."""

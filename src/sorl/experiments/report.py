@@ -30,6 +30,8 @@ from sorl.experiments.loading import FROZEN_K, VariantData, load_results
 from sorl.experiments.tables import (
     fmt,
     generalisation_rows,
+    paired_figures,
+    paired_table,
     runs_table,
     secondary_table,
     speed_rows,
@@ -124,7 +126,9 @@ def write_report(results: Path, reps: int | None = None) -> Path:
             verdicts.append((gname, c, v, det))
     lines += ["## Claims", "",
               "Verdicts by the rules in `docs/metrics.md`: 95% bootstrap intervals; survival "
-              "claims: the one-sided log-rank test at the grid file's alpha and correction.",
+              "claims: the one-sided log-rank test at the grid file's alpha and correction; "
+              "paired claims: the one-sided exact McNemar test at the grid file's alpha and "
+              "correction.",
               ""]
     if not verdicts:
         lines.append("No claim is attached to these grids.")
@@ -154,6 +158,10 @@ def write_report(results: Path, reps: int | None = None) -> Path:
         for c in g.get("claims", []):
             if c["kind"] == "survival":
                 lines += survival_lines(gname, c, vs, figs, reps)
+            elif c["kind"] == "paired":
+                lines += paired_figures(gname, c, vs, figs)
+        if g.get("pairing") == "seed":
+            lines += paired_table(vs, g.get("claims", []))
         lines += ["Secondary endpoints, described (no verdict): an evaluation at R* with or "
                   "without surviving (on TORCS: past the corner), and the best evaluation "
                   "returns.", "", *secondary_table(vs), ""]

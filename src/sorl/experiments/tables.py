@@ -1,5 +1,5 @@
-"""The report's tables (Markdown lines): per variant, per survival claim, speed, and every
-run with what it is (``grid:variant``, seed)."""
+"""The report's tables (Markdown lines): per variant, per survival claim, per seed of a paired
+grid, speed, and every run with what it is (``grid:variant``, seed)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,9 @@ import numpy as np
 from sorl.experiments import stats
 from sorl.experiments.claims import (
     claim_variants,
+    endpoint_name,
     p_value,
+    run_event,
     runs_done,
     survival_comparisons,
 )
@@ -135,6 +137,73 @@ def survival_lines(gname: str, c: dict[str, Any], variants: dict[str, VariantDat
     if p is not None:
         lines += [f"![{p.stem}](figures/{p.name})", ""]
     return lines
+
+
+#: How the paired figures and table name each endpoint's event.
+EVENT = {"escape": "escaped", "converged": "converged"}
+
+
+def paired_figures(gname: str, c: dict[str, Any], variants: dict[str, VariantData],
+                   figs: Path) -> list[str]:
+    """A paired claim's Kaplan-Meier figure per endpoint: P(no event yet) per arm over the
+    complete runs, the time to the event censored at H (:func:`sorl.experiments.claims.
+    run_event`)."""
+    names = claim_variants(c)
+    if any(not variants[n].done for n in names):
+        return []
+    horizon = max(variants[n].budget for n in names)
+    lines: list[str] = []
+    for ep in c.get("endpoints", []):
+        arms = {}
+        for n in dict.fromkeys(names):
+            ev = [run_event(r, ep, horizon, c.get("escape_m")) for r in variants[n].done]
+            arms[n] = ([t for t, _e in ev], [e for _t, e in ev])
+        p = fig_km(gname, c, variants, figs, arms=arms, event=EVENT[ep],
+                   file=f"{gname}-km-claim{c['id']}-{ep}.png")
+        if p is not None:
+            lines += [f"Claim {c['id']}, Kaplan-Meier of the time to the endpoint "
+                      f"{endpoint_name(c, ep, horizon)}, every complete run, censored at H (+).",
+                      "", f"![{p.stem}](figures/{p.name})", ""]
+    return lines
+
+
+def paired_table(variants: dict[str, VariantData], claims: list[dict[str, Any]]) -> list[str]:
+    """One row per seed of a grid with ``pairing = "seed"``: for each arm, the episode it
+    escaped (the distance of the grid's first paired claim with an "escape" endpoint; the
+    column is left out without one), converged (both by H), its best evaluation return and the
+    episode from which it was frozen (— where not); a run not complete shows its state."""
+    esc = next((float(c["escape_m"]) for c in claims
+                if c.get("kind") == "paired" and c.get("escape_m") is not None), None)
+    cols = (["escaped"] if esc is not None else []) + ["converged", "best eval return",
+                                                        "frozen"]
+    vs = list(variants.values())
+    seeds = sorted({r.seed for v in vs for r in v.runs if r.seed is not None})
+    horizon = max(v.budget for v in vs)
+    head = " | ".join(f"{v.name}: {col}" for v in vs for col in cols)
+    lines = [("Paired runs, one row per seed (the arms of a seed share their random streams): "
+              + (f"escaped = the first evaluation that raced ≥ {esc:g} m, " if esc is not None
+                 else "") + f"converged = episodes to convergence, both by H = {horizon} "
+              "(— : not by H); best evaluation return (gate-free); frozen = the episode from "
+              "which the evaluations repeat one trajectory."), "",
+             f"| seed | {head} |", "|---|" + "---|" * (len(vs) * len(cols))]
+
+    def cells(r: Run | None) -> list[str]:
+        if r is None or r.state != "done":
+            return [r.state if r else "not planned"] + ["—"] * (len(cols) - 1)
+
+        def when(ep: str) -> str:
+            t, e = run_event(r, ep, horizon, esc)
+            return f"{t:.0f}" if e else "—"
+
+        f = frozen(r)
+        return ([when("escape")] if esc is not None else []) + [
+            when("converged"), _g(r.m.get("best_eval_return", math.nan)),
+            "—" if f is None else str(f)]
+
+    for s in seeds:
+        row = [c for v in vs for c in cells(next((r for r in v.runs if r.seed == s), None))]
+        lines.append(f"| {s} | " + " | ".join(row) + " |")
+    return [*lines, ""]
 
 
 def run_bound_s(r: Run, rate: float, concurrent: int) -> float:
