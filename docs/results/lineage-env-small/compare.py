@@ -7,7 +7,6 @@ learned to drive, how far, and how fast it entered the 60 m corner at 931 m from
 
 from __future__ import annotations
 
-import glob
 import json
 import tomllib
 from pathlib import Path
@@ -76,7 +75,7 @@ def main() -> None:
     keep = set()
     for name in ("ddpg", "so-ddpg-c"):
         v = conf_ids["variants"][name]
-        keep |= set(v["runs"] if isinstance(v["runs"], list) else v["runs"])
+        keep |= set(v["runs"])  # a list of run ids, or a dict keyed by them
     conf = [ROOT / "confirm" / "runs" / r for r in sorted(keep)]
     for label, dirs in (("lineage-env", lin), ("confirm, first 300 episodes", conf)):
         print(f"## {label}")
