@@ -525,12 +525,10 @@ def _eval(
         rec["eval_return_at"] = ev["return_at"]
         rec["eval_survived_at"] = ev["survived_at"]
     trace = ev.pop("trace", None)
-    if trace is not None and run_dir is not None and (
-        prog.best_eval is None or ev["return"] > prog.best_eval
-    ):
-        trace.save(run_dir / BEST_EVAL_TRACE)
     if prog.best_eval is None or ev["return"] > prog.best_eval:
         prog.best_eval = ev["return"]
+        if trace is not None and run_dir is not None:
+            trace.save(run_dir / BEST_EVAL_TRACE)
     failures = list(ev["sim_failures"])
     if agent.survival:
         evg = evaluate(agent, env, cfg.eval_episodes, cfg.seed, prog.evals, gate=True)
