@@ -56,6 +56,10 @@ def reproduce_main(argv: list[str]) -> int:
     p.add_argument("--commit", action="store_true",
                    help="git-commit each run's results (logs, summary, traces) as it ends, and "
                         "the report at the end; --results must be inside the repository")
+    p.add_argument("--commit-checkpoints", action="store_true",
+                   help="with a time budget: also commit the checkpoint of each run stopped at "
+                        "it (runs/ID/carry/, 25-40 MB a TORCS run, kept in git's history) so "
+                        "that the next piece resumes it on a fresh clone; implies --commit")
     when = p.add_mutually_exclusive_group()
     when.add_argument("--time-budget", metavar="DURATION", default=None,
                       help="run in a piece of this long (90m, 2h, 1h30m, 3600s, or seconds): "
@@ -95,7 +99,8 @@ def reproduce_main(argv: list[str]) -> int:
         interrupt.sigterm_as_interrupt()
         res = run_grids(grids, Path(ns.results), ns.preset, workers=ns.workers,
                         ray_address=ns.ray, command=command_line(["reproduce", *argv]),
-                        progress=not ns.no_progress, rate_fn=rate, commit=ns.commit,
+                        progress=not ns.no_progress, rate_fn=rate,
+                        commit=ns.commit or ns.commit_checkpoints, carry=ns.commit_checkpoints,
                         reuse=tuple(Path(d) for d in ns.reuse), pin=not ns.no_pin,
                         stop_at=stop_at, rates_from=tuple(Path(d) for d in ns.rates_from))
     except SorlError as e:
@@ -122,7 +127,7 @@ def reproduce_main(argv: list[str]) -> int:
         except SorlError as e:
             return _fail("sorl reproduce", e)
         print(f"sorl reproduce: report in {path}", file=sys.stderr)
-    if ns.commit:
+    if ns.commit or ns.commit_checkpoints:
         from sorl.experiments.commits import commit_paths, result_paths
 
         err = commit_paths(result_paths(Path(ns.results)), f"results: {Path(ns.results).name}")

@@ -44,21 +44,37 @@ def result_paths(results: Path, run_dir: Path | None = None) -> list[Path]:
     return paths
 
 
-def commit_paths(paths: list[Path], message: str) -> str | None:
-    """Commit exactly ``paths`` (forced past .gitignore; other staged changes are left alone).
-    Returns None on success or when nothing changed, else git's one-line complaint."""
-    if not paths:
+def commit_paths(paths: list[Path], message: str,
+                 removed: list[Path] | None = None) -> str | None:
+    """Commit exactly ``paths`` (forced past .gitignore; other staged changes are left alone),
+    and the deletion of ``removed`` (files deleted from the work tree; those git never tracked
+    are skipped). Returns None on success or when nothing changed, else git's one-line
+    complaint."""
+    removed = removed or []
+    if not paths and not removed:
         return None
-    top = git_toplevel(paths[0].parent)
-    rel = [str(p.resolve().relative_to(top.resolve())) for p in paths]
+    top = git_toplevel((paths or removed)[0].parent)
+
+    def relative(ps: list[Path]) -> list[str]:
+        # resolve the parent: a removed file no longer resolves itself
+        return [str((p.parent.resolve() / p.name).relative_to(top.resolve())) for p in ps]
 
     def git(*args: str) -> subprocess.CompletedProcess[str]:
         return subprocess.run(["git", *args], cwd=top, capture_output=True, text=True,
                               timeout=60)
 
+    rel = relative(paths)
     try:
-        add = git("add", "-f", "--", *rel)
-        if add.returncode != 0:
+        gone = git("ls-files", "--", *relative(removed)).stdout.splitlines() if removed else []
+        if gone:
+            rm = git("rm", "-q", "--cached", "--ignore-unmatch", "--", *gone)
+            if rm.returncode != 0:
+                return (rm.stderr.strip().splitlines() or ["git rm failed"])[-1]
+        rel += gone
+        if not rel:
+            return None
+        add = git("add", "-f", "--", *rel[: len(rel) - len(gone)]) if paths else None
+        if add is not None and add.returncode != 0:
             return (add.stderr.strip().splitlines() or ["git add failed"])[-1]
         if git("diff", "--cached", "--quiet", "--", *rel).returncode == 0:
             return None  # already committed as they are

@@ -12,7 +12,9 @@ run ends (:mod:`sorl.experiments.commits`).
 
 With ``stop_at`` (``--time-budget``/``--until``) a run starts only when its pessimistic predicted
 duration fits (:mod:`sorl.experiments.budget`), and runs in flight stop at an episode end before
-it with a checkpoint (state ``stopped``, resumable, not committed as complete).
+it with a checkpoint (state ``stopped``, resumable, not committed as complete). With ``carry``
+as well (``--commit-checkpoints``) that checkpoint is committed, and a fresh clone resumes from
+it (:mod:`sorl.experiments.carry`).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from typing import Any
 from sorl import interrupt
 from sorl.checkpoint import write_bytes_atomic
 from sorl.experiments import budget as bud
+from sorl.experiments import carry as carries
 from sorl.experiments.backends import Backend, LocalBackend, RayBackend, cpu_slots
 from sorl.experiments.commits import commit_paths, git_toplevel, result_paths
 from sorl.experiments.facts import git_commit, machine
@@ -120,6 +123,7 @@ def run_grids(
     slack_s: float = bud.STOP_SLACK_S,
     fallback_rate: float = bud.FALLBACK_STEPS_PER_S,
     rates_from: tuple[Path, ...] = (),
+    carry: bool = False,
 ) -> GridResult:
     """Run every run of ``grids`` into ``results`` (see the module docstring).
 
@@ -129,6 +133,7 @@ def run_grids(
     ``stop_at``: the Unix time the budget ends (0: none); ``startup_s``, ``slack_s`` and
     ``fallback_rate`` are the prediction's constants (:mod:`sorl.experiments.budget`);
     ``rates_from``: results directories whose complete runs also inform the prediction.
+    ``carry`` (with ``commit``): commit the checkpoint of a run stopped at ``stop_at``.
     """
     manifest = prepare_results(results, grids, preset)
     for d in reuse:
@@ -137,6 +142,9 @@ def run_grids(
                                "the path")
     if commit:
         git_toplevel(results)  # fail before anything runs
+    # a fresh clone: runs stopped by an earlier piece resume from their carried checkpoints
+    restored = {r.run_id for r in unique_runs(grids)
+                if carries.restore(results / "runs" / r.run_id)}
     backend: Backend = (RayBackend(ray_address, workers) if ray_address
                          else LocalBackend(workers))
     results.mkdir(parents=True, exist_ok=True)
@@ -202,12 +210,17 @@ def run_grids(
                  f"({bud.clock(stop_at - time.time())} left); predicting with "
                  f"{rates.describe()}")
 
-    def keep(s: RunState, how: str = "") -> None:
+    def keep(s: RunState, how: str = "", carried: list[Path] | None = None) -> None:
+        """Commit ``s``'s results; a complete run takes its carry out of the tree, one stopped
+        at the budget commits the ``carried`` checkpoint files."""
+        complete = carried is None and (s.dir / "summary.json").exists()
+        removed = carries.drop(s.dir) if complete else []
         if not commit:
             return
         write_manifest(results, manifest)
-        err = commit_paths(result_paths(results, s.dir),
-                           f"results: {results.name} run {s.spec.run_id} ({how or s.state})")
+        err = commit_paths([*result_paths(results, s.dir), *(carried or [])],
+                           f"results: {results.name} run {s.spec.run_id} ({how or s.state})",
+                           removed=removed)
         if err:  # the files are on disk; only the commit is missing
             view.log(f"[yellow]not committed[/] {s.who}: {err}")
 
@@ -221,6 +234,11 @@ def run_grids(
         if s.spec.run_id in out.reused:
             view.log(f"reused {s.who}")
             keep(s, "reused")
+        elif s.state == "skipped" and carries.carried(s.dir):
+            keep(s, "complete; its carried checkpoint removed")  # its end's commit failed
+        elif s.spec.run_id in restored:
+            view.log(f"restored {s.who}: resumes from its carried checkpoint "
+                     f"({lines(s.dir / 'episodes.jsonl')} episodes)")
     try:
         while queue or running:
             while queue and len(running) < workers:
@@ -273,9 +291,17 @@ def run_grids(
                     s.state = "stopped"
                     out.stopped.append(s.spec.run_id)
                     _write_status(s)
-                    view.log(f"[yellow]stopped[/] {s.who} at the time budget after "
-                             f"{res['summary']['episodes']} episodes, checkpoint kept "
-                             "(resumable)")
+                    n = res["summary"]["episodes"]
+                    files = carries.carry(s.dir) if (carry and commit) else []
+                    where = ("committed (resumable on a fresh clone)" if files
+                             else "kept (resumable)")
+                    view.log(f"[yellow]stopped[/] {s.who} at the time budget after {n} "
+                             f"episodes, checkpoint {where}")
+                    if files:
+                        keep(s, f"stopped at episode {n}, checkpoint carried", carried=files)
+                    elif carry and commit:
+                        view.log(f"[yellow]not carried[/] {s.who}: no checkpoint in {s.dir} "
+                                 "(trained on another node)")
                     continue
                 s.state = "done"
                 out.done += 1
