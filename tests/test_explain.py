@@ -84,6 +84,11 @@ def test_saturated_actor_is_counted_and_its_run_marked_frozen(tmp_path: Path) ->
     assert late and all(e["saturated"] == [1.0, 1.0, 1.0] for e in late)
     assert all(0.0 <= f <= 1.0 for e in eps for f in e["saturated"])
     assert all(ev["eval_saturated"] == [1.0, 1.0, 1.0] for ev in evs)
+    # which edge: steer at the lower, throttle and brake at the upper (both pedals pressed)
+    assert all(e["saturated_high"] == [0.0, 1.0, 1.0] for e in late)
+    assert all(ev["eval_saturated_high"] == [0.0, 1.0, 1.0] for ev in evs)
+    assert all(h <= f for e in eps for h, f in zip(e["saturated_high"], e["saturated"],
+                                                           strict=True))
     assert len({ev["eval_digest"] for ev in evs}) == 1
     # frozen since the first evaluation after exploration ended
     first_after = min(ev["episode"] for ev in evs if ev["step"] >= 200)

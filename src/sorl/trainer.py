@@ -91,13 +91,15 @@ def evaluate(
 
     Besides the means it returns ``digest`` (a hash of every executed action: equal digests are
     the same drive), ``saturated`` (per action component, the fraction of steps whose policy
-    output was at the box's edge), ``distance`` (distance raced, where the env reports it),
-    per step of ``marks`` the return and survival up to that step (``return_at``,
-    ``survived_at``), and with ``trace`` the first episode's per-step ``trace``."""
+    output was at the box's edge; ``saturated_high``: at its upper edge), ``distance``
+    (distance raced, where the env reports it), per step of ``marks`` the return and survival up
+    to that step (``return_at``, ``survived_at``), and with ``trace`` the first episode's
+    per-step ``trace``."""
     rets, lens, survived, fired, dists = [], [], [], [], []
     failures: list[str] = []  # sim_failure of the episodes the simulator cut short
     actions: list[np.ndarray] = []
     sat = np.zeros(agent.act_dim, np.int64)
+    top = np.zeros(agent.act_dim, np.int64)
     at: dict[int, list[float]] = {m: [] for m in marks}
     alive_at: dict[int, list[bool]] = {m: [] for m in marks}
     tr: _Trace | None = None
@@ -116,7 +118,9 @@ def evaluate(
             else:
                 a = agent.act(obs, deterministic=True)
                 gi = {}
-            sat += np.abs(agent.to_norm(a)) >= SATURATED
+            na = agent.to_norm(a)
+            sat += np.abs(na) >= SATURATED
+            top += na >= SATURATED
             actions.append(a)
             obs, r, term, trunc, info = env.step(a)
             if g is not None:
@@ -152,6 +156,7 @@ def evaluate(
         "sim_failures": failures,
         "digest": digest(actions),
         "saturated": saturation(sat, int(sum(lens))),
+        "saturated_high": saturation(top, int(sum(lens))),
     }
     if dists:
         out["distance"] = round(float(np.mean(dists)), 2)
@@ -440,12 +445,14 @@ def _episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress,
     info: dict[str, Any] = {}
     trace = _Trace() if cfg.trace_every and prog.episode % cfg.trace_every == 0 else None
     sat = np.zeros(agent.act_dim, np.int64)
+    top = np.zeros(agent.act_dim, np.int64)  # at the upper edge: full throttle, full brake
     try:
         while True:
             a, g = agent.explore(obs)
             raw = agent.raw_action
             if raw is not None:
                 sat += np.abs(raw) >= SATURATED  # the actor's tanh at the box's edge
+                top += raw >= SATURATED
             executed = agent.to_env(a)
             next_obs, r, term, trunc, info = env.step(executed)
             if trace is not None:
@@ -491,6 +498,7 @@ def _episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress,
     if info.get("sim_failure"):
         rec["sim_failure"] = str(info["sim_failure"])
     rec["saturated"] = saturation(sat, n)
+    rec["saturated_high"] = saturation(top, n)
     # where the episode ended, where the env says (TORCS: distance raced, and the track
     # coordinate: distance from the start line)
     if "distance" in info:
@@ -518,6 +526,7 @@ def _eval(
         "eval_survived": ev["survived"],
         "eval_digest": ev["digest"],
         "eval_saturated": ev["saturated"],
+        "eval_saturated_high": ev["saturated_high"],
     }
     if "distance" in ev:
         rec["eval_distance"] = ev["distance"]
