@@ -52,6 +52,11 @@ def test_mcnemar_against_the_binomial_and_statsmodels() -> None:
     # the other direction, and no discordant pair at all
     assert ps.mcnemar_one_sided(BASE, ARM)[2] == pytest.approx(st.binom.sf(0, 8, 0.5))
     assert ps.mcnemar_one_sided([True, False], [True, False]) == (0, 0, 1.0)
+    # two-sided: twice the smaller tail of Binomial(b + c, 1/2), capped at 1; either direction
+    assert ps.mcnemar_two_sided(ARM, BASE) == pytest.approx(
+        min(1.0, 2 * st.binom.cdf(min(b, c), b + c, 0.5)), rel=1e-12)
+    assert ps.mcnemar_two_sided(BASE, ARM) == ps.mcnemar_two_sided(ARM, BASE)
+    assert ps.mcnemar_two_sided([True, False], [True, False]) == 1.0
     with pytest.raises(ValueError, match="one per pair"):
         ps.mcnemar_one_sided([True], [True, False])
 

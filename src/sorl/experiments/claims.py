@@ -172,8 +172,9 @@ def paired_lines(c: dict[str, Any], cs: list[pst.PairedComparison], horizon: int
                f"{x.hr_why}" if hr is None else
                f"Cox hazard ratio {t.arm} / {t.baseline} (seed strata) {hr.hr:.3g} [95% CI "
                f"{hr.lo:.3g}, {hr.hi:.3g}]")
-        out.append(f"{head}, secondary (time to the event, censored at H; described, no "
-                   f"verdict): {lrs}; {hrs}")
+        out.append(f"{head}, secondary (described, no verdict): exact two-sided McNemar p "
+                   f"{p_value(x.p_two_sided)} (either arm more often); time to the event, "
+                   f"censored at H: {lrs}; {hrs}")
     return out
 
 

@@ -64,6 +64,18 @@ def mcnemar_one_sided(arm: Sequence[bool], base: Sequence[bool]) -> tuple[int, i
     return b, c, float(st.binomtest(b, b + c, 0.5, alternative="greater").pvalue)
 
 
+def mcnemar_two_sided(arm: Sequence[bool], base: Sequence[bool]) -> float:
+    """Exact two-sided McNemar p (either arm more often), pairs by position, from statsmodels'
+    ``mcnemar(table, exact=True)``; 1 without discordant pairs. Described beside the
+    one-sided test, so that an effect against the hypothesis is seen too; no verdict."""
+    from statsmodels.stats.contingency_tables import mcnemar
+
+    both, b, c, neither = paired_counts(arm, base)
+    if b + c == 0:
+        return 1.0
+    return float(mcnemar([[both, b], [c, neither]], exact=True).pvalue)
+
+
 @dataclass(frozen=True)
 class LogRank:
     """A one-sided stratified log-rank test of "the arm has the event sooner": chi2 (1 df),
@@ -262,6 +274,8 @@ class PairedComparison:
     hazard_ratio: HazardRatio | None
     hr_why: str
     verdict: str
+    #: :func:`mcnemar_two_sided`, described beside the verdict.
+    p_two_sided: float = float("nan")
 
 
 def compare(tests: Sequence[Endpoint], *, alpha: float = 0.05, correction: str = "holm"
@@ -279,5 +293,6 @@ def compare(tests: Sequence[Endpoint], *, alpha: float = 0.05, correction: str =
         hr, why = cox_hazard_ratio(*args)
         out.append(PairedComparison(x, paired_counts(x.events_arm, x.events_base), b, c, p, pa,
                                     stratified_logrank_sooner(*args), hr, why,
-                                    SUPPORTED if pa < alpha else NOT_SUPPORTED))
+                                    SUPPORTED if pa < alpha else NOT_SUPPORTED,
+                                    mcnemar_two_sided(x.events_arm, x.events_base)))
     return out
