@@ -47,14 +47,27 @@ class ReplayBuffer:
             "done": self.done[idx],
         }
 
+    def _successors(self, n: int) -> np.ndarray:
+        """For each of the first ``n`` slots, the slot written right after it (-1 for the
+        newest, whose successor is not written yet)."""
+        j = (np.arange(n) + 1) % self.capacity
+        return np.where((j < n) & (j != self.ptr), j, -1)
+
     def state_dict(self) -> dict[str, Any]:
         n = self.size
-        # Only the filled part is written: a young run's checkpoint stays small.
+        # Only the filled part is written: a young run's checkpoint stays small. Within an
+        # episode next_obs[i] is obs of the slot after i, bit for bit: only the others (an
+        # episode's last step) are written, with a bit per slot saying which are which.
+        succ = self._successors(n)
+        same = succ >= 0
+        same[same] = np.all(self.next_obs[:n][same].view(np.uint32)
+                            == self.obs[succ[same]].view(np.uint32), axis=1)
         return {
             "obs": self.obs[:n].copy(),
             "act": self.act[:n].copy(),
             "rew": self.rew[:n].copy(),
-            "next_obs": self.next_obs[:n].copy(),
+            "next_obs_same": np.packbits(same),
+            "next_obs_rest": self.next_obs[:n][~same].copy(),
             "done": self.done[:n].copy(),
             "ptr": self.ptr,
             "size": n,
@@ -62,9 +75,15 @@ class ReplayBuffer:
 
     def load_state_dict(self, d: dict[str, Any]) -> None:
         n = int(d["size"])
-        for k in ("obs", "act", "rew", "next_obs", "done"):
-            getattr(self, k)[:n] = d[k]
         self.ptr, self.size = int(d["ptr"]), n
+        for k in ("obs", "act", "rew", "done"):
+            getattr(self, k)[:n] = d[k]
+        if "next_obs" in d:  # a checkpoint written before next_obs_same
+            self.next_obs[:n] = d["next_obs"]
+            return
+        same = np.unpackbits(d["next_obs_same"], count=n).astype(bool)
+        self.next_obs[:n][same] = self.obs[self._successors(n)[same]]
+        self.next_obs[:n][~same] = d["next_obs_rest"]
 
 
 class LabelledBuffer:

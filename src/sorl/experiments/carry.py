@@ -6,7 +6,8 @@ The checkpoints (``checkpoints/*.pkl``, ignored by git) are copied to ``runs/ID/
 ``carry.json`` (each file's size and SHA-256, and the episodes the logs hold), and committed with
 the run's logs. A piece that finds a carry and no checkpoint of its own copies it back, after
 checking it. The carry leaves the tree (not the history) in the commit of the run's end.
-On TORCS a carry is 25-40 MB a run (the replay buffer), which git's history keeps.
+On TORCS a carry is 25-36 MB a run (the replay buffer, D's pairs and the networks), which git's
+history keeps.
 """
 
 from __future__ import annotations

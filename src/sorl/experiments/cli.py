@@ -58,7 +58,7 @@ def reproduce_main(argv: list[str]) -> int:
                         "the report at the end; --results must be inside the repository")
     p.add_argument("--commit-checkpoints", action="store_true",
                    help="with a time budget: also commit the checkpoint of each run stopped at "
-                        "it (runs/ID/carry/, 25-40 MB a TORCS run, kept in git's history) so "
+                        "it (runs/ID/carry/, 25-36 MB a TORCS run, kept in git's history) so "
                         "that the next piece resumes it on a fresh clone; implies --commit")
     when = p.add_mutually_exclusive_group()
     when.add_argument("--time-budget", metavar="DURATION", default=None,
