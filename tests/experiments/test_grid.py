@@ -171,3 +171,31 @@ def test_bad_include(tmp_path: Path, recipe: str | None, message: str) -> None:
     with pytest.raises(GridError, match=message) as e:
         load_grid(str(grid), "quick")
     assert "\n" not in str(e.value)
+
+
+def test_code_pin_refuses_other_code_before_anything_is_written(tmp_path: Path) -> None:
+    from sorl.experiments.manifest import ResultsError
+    from sorl.experiments.runner import check_code, run_grids
+
+    text = MINI.read_text()
+    pinned = tmp_path / "pinned.toml"
+    pinned.write_text(text.replace('seeds = 2\n', 'seeds = 2\ncode = "0123abcd"\n', 1)
+                      + '\n[preset.smoke]\ncode = ""\n')
+    g = load_grid(str(pinned), "quick")
+    plain = load_grid(str(MINI), "quick")
+    assert g.code == "0123abcd"
+    # bookkeeping: the same runs and plan as the grid without the pin
+    assert [r.run_id for r in g.runs()] == [r.run_id for r in plain.runs()]
+    assert g.plan_hash() == plain.plan_hash()
+    check_code([g], have="0123abcd" + "e" * 32)  # its commit: runs
+    for have in ("fedcba98" * 5, "0123abcd" + "e" * 32 + "-dirty"):
+        with pytest.raises(ResultsError, match=r"git worktree add \.\./sorl-0123abcd 0123abcd"):
+            check_code([g], have=have)
+    res = tmp_path / "res"
+    with pytest.raises(ResultsError, match="trains on sorl 0123abcd"):
+        run_grids([g], res, "quick", workers=1, progress=False)  # this sorl is not 0123abcd
+    assert not res.exists()
+    check_code([load_grid(str(pinned), "smoke")], have="fedcba98" * 5)  # a preset unpins
+    pinned.write_text(text.replace('seeds = 2\n', 'seeds = 2\ncode = "main"\n', 1))
+    with pytest.raises(GridError, match="code must be a git commit"):
+        load_grid(str(pinned), "quick")

@@ -15,6 +15,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -73,6 +74,7 @@ _TOP = {
     "seeds": int,
     "first_seed": int,
     "pairing": str,
+    "code": str,
     "episodes": int,
     "eval_every": int,
     "eval_episodes": int,
@@ -91,7 +93,7 @@ _TOP = {
 _PRESET_KEYS = set(_TOP) - {"name", "variant", "claim", "preset", "title", "include", "in_all",
                             "pairing"}
 # What a recipe (an included file) may hold: the shared setting, not what names a grid.
-_RECIPE_KEYS = set(_TOP) - {"name", "title", "variant", "claim", "in_all", "pairing"}
+_RECIPE_KEYS = set(_TOP) - {"name", "title", "variant", "claim", "in_all", "pairing", "code"}
 _VARIANT_KEYS = {"name", "algo", "reward", "settings", "label"}
 _CLAIM_KEYS = {"id", "text", "kind", "pairs", "variants", "baseline", "alpha", "correction",
                "endpoints", "escape_m"}
@@ -218,6 +220,9 @@ class Grid:
     first_seed: int = 0
     #: How arms are paired for ``paired`` claims: "seed" (the runs of one seed), or None.
     pairing: str | None = None
+    #: The sorl commit the grid must train on (``code``, a pre-registered grid's protocol fixes
+    #: it; empty: any). Bookkeeping: not part of a run id or the plan hash.
+    code: str = ""
 
     def seed_list(self) -> list[int]:
         """The seeds of every variant, in order."""
@@ -469,6 +474,10 @@ def load_grid(name: str, preset: str = "paper", seeds: int | None = None) -> Gri
             raise GridError(f"{where}: claim {c.id} is 'paired' but the grid pairs no runs; add "
                             "pairing = \"seed\" at the top of the file (arms of one seed share "
                             "their random streams)")
+    code = str(data.get("code", ""))
+    if code and not re.fullmatch(r"[0-9a-f]{7,40}", code):
+        raise GridError(f"{where} (preset {preset}): code must be a git commit (7-40 hex "
+                        f"digits) or \"\" for any, got {code!r}")
     g = Grid(
         generalise=_generalise_tracks(where, data),
         name=str(data["name"]),
@@ -492,6 +501,7 @@ def load_grid(name: str, preset: str = "paper", seeds: int | None = None) -> Gri
         includes=includes,
         first_seed=ints["first_seed"][0],
         pairing=pairing,
+        code=code,
     )
     g.runs()  # builds every config: a bad setting fails here, naming the variant
     return g

@@ -135,6 +135,7 @@ def run_grids(
     ``rates_from``: results directories whose complete runs also inform the prediction.
     ``carry`` (with ``commit``): commit the checkpoint of a run stopped at ``stop_at``.
     """
+    check_code(grids)
     manifest = prepare_results(results, grids, preset)
     for d in reuse:
         if read_manifest(d) is None:
@@ -334,6 +335,23 @@ def run_grids(
                        predicted_left_s=round(out.left_s))
         write_manifest(results, manifest)
     return out
+
+
+def check_code(grids: list[Grid], have: str | None = None) -> None:
+    """Refuse, before anything is written, a grid whose ``code`` pin is not the sorl that runs
+    (``have``: its commit, :func:`git_commit` by default), with the commands that fetch it."""
+    for g in grids:
+        if not g.code:
+            continue
+        have = git_commit() if have is None else have
+        if have.startswith(g.code) and not have.endswith("-dirty"):
+            continue
+        tree = f"../sorl-{g.code[:12]}"
+        raise ResultsError(
+            f"grid {g.name} trains on sorl {g.code[:12]} (its `code`), this sorl is "
+            f"{have[:12] + ('-dirty' if have.endswith('-dirty') else '')}: run it from that "
+            f"commit, `git worktree add {tree} {g.code[:12]}` then `PYTHONPATH={tree}/src sorl "
+            "reproduce ...` from this checkout")
 
 
 def _copy_from(reuse: tuple[Path, ...], s: RunState) -> bool:
