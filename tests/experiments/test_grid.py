@@ -199,3 +199,27 @@ def test_code_pin_refuses_other_code_before_anything_is_written(tmp_path: Path) 
     pinned.write_text(text.replace('seeds = 2\n', 'seeds = 2\ncode = "main"\n', 1))
     with pytest.raises(GridError, match="code must be a git commit"):
         load_grid(str(pinned), "quick")
+
+
+def test_target_at_is_checked_and_enters_only_its_grids_plan(tmp_path: Path) -> None:
+    text = MINI.read_text()
+    g = tmp_path / "marks.toml"
+    marks = text.replace("[settings]\n", "[settings]\neval_marks = [10, 20]\n", 1)
+    g.write_text(marks + "\n[target_at.default]\n10 = 9.5\n20 = 19.0\n")
+    grid = load_grid(str(g), "quick")
+    assert grid.target_at == {"default": {10: 9.5, 20: 19.0}}
+    assert grid.target_at_for(grid.variants[0]) == {10: 9.5, 20: 19.0}
+    plain = tmp_path / "plain.toml"
+    plain.write_text(marks)
+    # run ids are the same; the plan (what the grid means) now says what R* at 10 and 20 are
+    assert [r.run_id for r in grid.runs()] == [r.run_id for r in load_grid(str(plain)).runs()]
+    assert grid.plan_hash() != load_grid(str(plain), "quick").plan_hash()
+    m = prepare_results(tmp_path / "res", [grid], "quick")
+    assert m["grids"]["mini"]["variants"]["ddpg"]["target_at"] == {"10": 9.5, "20": 19.0}
+    for bad, msg in ((marks + "\n[target_at.default]\n30 = 1.0\n", "no return at step 30; add "
+                      "it to settings.eval_marks"),
+                     (marks + "\n[target_at.paper-b]\n10 = 1.0\n", "target has no 'paper-b'"),
+                     (marks + '\n[target_at.default]\n10 = "x"\n', "must be a finite number")):
+        g.write_text(bad)
+        with pytest.raises(GridError, match=msg):
+            load_grid(str(g), "quick")

@@ -103,3 +103,32 @@ def test_secondary_endpoints() -> None:
     m = metrics.run_metrics(eps("tt"), evals, R, 100)
     assert (m["first_target_episode"], m["best_eval_return"]) == (20, 150)
     assert math.isnan(m["best_eval_return_gated"])
+
+
+def test_convergence_with_a_shorter_max_allowed_step() -> None:
+    from pathlib import Path
+
+    from sorl.experiments.loading import Run, VariantData
+    from sorl.experiments.tables import marks_table
+
+    def ev(episode: int, ret: float, alive: float, survived: float = 0.0) -> dict:
+        return {"episode": episode, "eval_return": ret + 1.0, "eval_survived": survived,
+                "eval_return_at": {"1000": ret}, "eval_survived_at": {"1000": alive}}
+
+    evals = [ev(10, 80.0, 1.0), ev(20, 120.0, 0.0), ev(30, 110.0, 1.0), ev(40, 150.0, 1.0)]
+    # at 20 the return was enough but the car was not alive at step 1000: 30 is the first
+    assert metrics.convergence_at(evals, 1000, 100.0, 600) == metrics.Convergence(30, True)
+    assert metrics.convergence_at(evals, 1000, 200.0, 600) == metrics.Convergence(600, False)
+    assert metrics.convergence_at(evals, 2000, 1.0, 600) == metrics.Convergence(600, False)
+    assert metrics.convergence_at([{"episode": 5, "eval_return": 1e9}], 1000, 1.0, 600) == \
+        metrics.Convergence(600, False)  # logged before eval_marks: never passes
+
+    runs = []
+    for i, evs in enumerate((evals, evals[:2])):
+        runs.append(Run(f"r{i}", Path(f"r{i}"), "done", [], evs))
+    v = VariantData("ddpg", "ddpg", "paper-a", None, 1e9, 600, runs, {1000: 100.0})
+    rows = marks_table({"ddpg": v})
+    assert "converged at 1000 steps (R* 100)" in rows[2]
+    assert rows[4] == "| ddpg | 1/2, 30 |"
+    assert marks_table({"ddpg": VariantData("ddpg", "ddpg", "paper-a", None, 1e9, 600,
+                                            runs)}) == []

@@ -83,6 +83,7 @@ _TOP = {
     "checkpoint_every": int,
     "generalise": list,
     "target": (dict, float, int),
+    "target_at": dict,
     "settings": dict,
     "variant": list,
     "claim": list,
@@ -220,6 +221,9 @@ class Grid:
     first_seed: int = 0
     #: How arms are paired for ``paired`` claims: "seed" (the runs of one seed), or None.
     pairing: str | None = None
+    #: R* over the first k steps per reward and k (``target_at``; k among ``eval_marks``): the
+    #: secondary endpoints of a shorter max-allowed step. Enters the plan hash only when set.
+    target_at: dict[str, dict[int, float]] = field(default_factory=dict)
     #: The sorl commit the grid must train on (``code``, a pre-registered grid's protocol fixes
     #: it; empty: any). Bookkeeping: not part of a run id or the plan hash.
     code: str = ""
@@ -231,6 +235,10 @@ class Grid:
     def target_for(self, v: Variant) -> float:
         """R* of variant ``v`` (by its reward; ``default`` when the env has no reward option)."""
         return self.target[v.reward if v.reward is not None else "default"]
+
+    def target_at_for(self, v: Variant) -> dict[int, float]:
+        """R* of variant ``v`` over the first k steps, per k of ``target_at`` (may be empty)."""
+        return self.target_at.get(v.reward if v.reward is not None else "default", {})
 
     def max_steps(self) -> int | None:
         ms = self.env_kwargs.get("max_episode_steps")
@@ -260,6 +268,9 @@ class Grid:
         }
         if self.pairing is not None:
             data["pairing"] = self.pairing
+        if self.target_at:
+            data["target_at"] = {r: {str(k): v for k, v in sorted(t.items())}
+                                 for r, t in sorted(self.target_at.items())}
         return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -474,6 +485,7 @@ def load_grid(name: str, preset: str = "paper", seeds: int | None = None) -> Gri
             raise GridError(f"{where}: claim {c.id} is 'paired' but the grid pairs no runs; add "
                             "pairing = \"seed\" at the top of the file (arms of one seed share "
                             "their random streams)")
+    target_at = _targets_at(where, data, target)
     code = str(data.get("code", ""))
     if code and not re.fullmatch(r"[0-9a-f]{7,40}", code):
         raise GridError(f"{where} (preset {preset}): code must be a git commit (7-40 hex "
@@ -502,9 +514,34 @@ def load_grid(name: str, preset: str = "paper", seeds: int | None = None) -> Gri
         first_seed=ints["first_seed"][0],
         pairing=pairing,
         code=code,
+        target_at=target_at,
     )
     g.runs()  # builds every config: a bad setting fails here, naming the variant
     return g
+
+
+def _targets_at(where: str, data: dict[str, Any], target: dict[str, Any]
+                ) -> dict[str, dict[int, float]]:
+    """``target_at``, checked: per reward of ``target``, R* at steps the evaluations record
+    (``settings.eval_marks``)."""
+    marks = set(data.get("settings", {}).get("eval_marks", []))
+    out: dict[str, dict[int, float]] = {}
+    for reward, at in data.get("target_at", {}).items():
+        if reward not in target:
+            raise GridError(f"{where}: target_at.{reward}: target has no {reward!r} entry")
+        if not isinstance(at, dict):
+            raise GridError(f"{where}: target_at.{reward} must be a table of step = R*, got "
+                            f"{at!r}")
+        out[reward] = {}
+        for k, v in at.items():
+            if not str(k).isdigit() or int(k) not in marks:
+                raise GridError(f"{where}: target_at.{reward}.{k}: evaluations record no return "
+                                f"at step {k}; add it to settings.eval_marks")
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise GridError(f"{where}: target_at.{reward}.{k} must be a finite number, got "
+                                f"{v!r}")
+            out[reward][int(k)] = float(v)
+    return out
 
 
 def _generalise_tracks(where: str, data: dict[str, Any]) -> tuple[str, ...]:

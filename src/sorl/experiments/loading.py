@@ -96,6 +96,8 @@ class VariantData:
     target: float
     budget: int
     runs: list[Run]
+    #: R* over the first k steps, per k (the grid's ``target_at``; empty when it has none).
+    target_at: dict[int, float] = field(default_factory=dict)
 
     @property
     def done(self) -> list[Run]:
@@ -128,6 +130,8 @@ def load_results(results: Path) -> tuple[dict[str, Any], dict[str, dict[str, Var
                     cache[rid] = load_run(results, rid, float(v["target"]), int(g["episodes"]))
                     cache[rid].names, cache[rid].seed = names.get(rid, []), seed
                 runs.append(cache[rid])
-            grids[gname][vname] = VariantData(vname, v["algo"], v.get("reward"), v.get("label"),
-                                              float(v["target"]), int(g["episodes"]), runs)
+            grids[gname][vname] = VariantData(
+                vname, v["algo"], v.get("reward"), v.get("label"), float(v["target"]),
+                int(g["episodes"]), runs,
+                {int(k): float(x) for k, x in v.get("target_at", {}).items()})
     return m, grids

@@ -74,6 +74,10 @@ def _grid_entry(g: Grid) -> dict[str, Any]:
         entry["first_seed"] = g.first_seed
     if g.pairing is not None:
         entry["pairing"] = g.pairing
+    for v in g.variants:
+        if g.target_at_for(v):
+            entry["variants"][v.name]["target_at"] = {
+                str(k): r for k, r in sorted(g.target_at_for(v).items())}
     return entry
 
 

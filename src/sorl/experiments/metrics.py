@@ -112,6 +112,21 @@ def first_target_episode(evals: Records, target: float) -> int | None:
     return None
 
 
+def convergence_at(evals: Records, step: int, target: float, budget: int) -> Convergence:
+    """:func:`convergence` with a max-allowed step of ``step``: the first evaluation that was
+    alive at that step (``eval_survived_at``) with a return over its first ``step`` steps
+    (``eval_return_at``) of at least ``target``. Evaluations logged without ``eval_marks``
+    never pass."""
+    k = str(step)
+    for ev in evals:
+        alive = (ev.get("eval_survived_at") or {}).get(k)
+        ret = (ev.get("eval_return_at") or {}).get(k)
+        if alive is not None and ret is not None and float(alive) >= 1.0 \
+                and float(ret) >= target:
+            return Convergence(int(ev["episode"]), True)
+    return Convergence(int(budget), False)
+
+
 def escape_episode(evals: Records, metres: float, horizon: int) -> int | None:
     """Training episodes done before the first evaluation (noise-free, gate-free) by the
     horizon that raced at least ``metres`` (``eval_distance``; on TORCS: the car got that far

@@ -30,6 +30,7 @@ from sorl.experiments.loading import FROZEN_K, VariantData, load_results
 from sorl.experiments.tables import (
     fmt,
     generalisation_rows,
+    marks_table,
     paired_figures,
     paired_table,
     runs_table,
@@ -164,7 +165,7 @@ def write_report(results: Path, reps: int | None = None) -> Path:
             lines += paired_table(vs, g.get("claims", []))
         lines += ["Secondary endpoints, described (no verdict): an evaluation at R* with or "
                   "without surviving (on TORCS: past the corner), and the best evaluation "
-                  "returns.", "", *secondary_table(vs), ""]
+                  "returns.", "", *secondary_table(vs), "", *marks_table(vs)]
         for fig in (fig_curves(gname, vs, figs), fig_convergence(gname, vs, figs)):
             if fig is not None:
                 lines += [f"![{fig.stem}](figures/{fig.name})", ""]

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from sorl.experiments import stats
+from sorl.experiments import metrics, stats
 from sorl.experiments.claims import (
     claim_variants,
     endpoint_name,
@@ -91,6 +91,38 @@ def secondary_table(variants: dict[str, VariantData]) -> list[str]:
                     f"{med_best([r.m.get('best_eval_return', math.nan) for r in done])} | "
                     f"{gated} | {sum(frozen(r) is not None for r in done)}/{len(done)} |")
     return rows
+
+
+def marks_table(variants: dict[str, VariantData]) -> list[str]:
+    """Convergence with shorter max-allowed steps (the grid's ``target_at``), per variant and
+    step k: how many complete runs converged by the budget (an evaluation alive at step k with
+    a return over its first k steps >= R* at k, :func:`metrics.convergence_at`) and the median
+    episodes to it. Nothing when no variant has ``target_at``."""
+    steps = sorted({k for v in variants.values() for k in v.target_at})
+    if not steps:
+        return []
+    rows = ["Secondary endpoints, described (no verdict): convergence with a max-allowed step "
+            "of " + " and ".join(str(k) for k in steps) + " (an evaluation alive at that step "
+            "whose return over it reaches R* there).", "",
+            "| variant | " + " | ".join(f"converged at {k} steps (R* {_r(variants, k)}), "
+                                       "median episodes" for k in steps) + " |",
+            "|---|" + "---|" * len(steps)]
+    for v in variants.values():
+        cells = []
+        for k in steps:
+            if k not in v.target_at or not v.done:
+                cells.append("—")
+                continue
+            cs = [metrics.convergence_at(r.evals, k, v.target_at[k], v.budget) for r in v.done]
+            eps = [c.episode for c in cs if c.converged]
+            cells.append(f"{len(eps)}/{len(cs)}, " + (f"{np.median(eps):.0f}" if eps else "—"))
+        rows.append(f"| {v.name} | " + " | ".join(cells) + " |")
+    return [*rows, ""]
+
+
+def _r(variants: dict[str, VariantData], k: int) -> str:
+    rs = sorted({v.target_at[k] for v in variants.values() if k in v.target_at})
+    return " / ".join(f"{r:.6g}" for r in rs)
 
 
 def survival_lines(gname: str, c: dict[str, Any], variants: dict[str, VariantData],
