@@ -120,7 +120,8 @@ def test_report_marks_the_frozen_run_and_draws_what_explains_runs(tmp_path: Path
     # the secondary table counts frozen runs per arm
     assert re.search(r"^\| ddpg \|.*\| 1/3 \|$", text, re.M)
     assert re.search(r"^\| so-ddpg \|.*\| 0/3 \|$", text, re.M)
-    for f in ("mini-eval-returns.png", "mini-end-distance.png", "mini-speed-distance.png"):
+    for f in ("mini-eval-returns.png", "mini-episodes.png", "mini-end-distance.png",
+              "mini-speed-distance.png"):
         p = res / "figures" / f
         assert p.exists() and p.stat().st_size > 5000 and f"figures/{f}" in text
     if HAS_TRACK:
@@ -181,3 +182,11 @@ def test_corners_of_g_track_1() -> None:
     assert side == "left" and r == pytest.approx(60.0) and 925 < a < 935 and 1020 < b < 1030
     assert not any(c[0] < 800.0 < c[1] for c in cs)  # the 200 m right-hander is not a corner
     assert len(corners("road/g-track-1", max_radius=1e9)) > len(cs)
+
+
+def test_rolling_mean() -> None:
+    from sorl.experiments.figures import _rolling
+
+    x = np.asarray([1.0, 0.0, 1.0, 1.0, 0.0])
+    assert _rolling(x, 2).tolist() == [1.0, 0.5, 0.5, 1.0, 0.5]
+    assert _rolling(x, 10).tolist() == pytest.approx([1.0, 0.5, 2 / 3, 0.75, 0.6])

@@ -223,3 +223,27 @@ def test_target_at_is_checked_and_enters_only_its_grids_plan(tmp_path: Path) -> 
         g.write_text(bad)
         with pytest.raises(GridError, match=msg):
             load_grid(str(g), "quick")
+
+
+@pytest.mark.parametrize("preset", ["quick", "paper"])
+def test_the_mechanism_grid_is_the_protocols(preset: str) -> None:
+    """experiments/mechanism.toml (docs/results/mechanism/PROTOCOL.md): 16 seed pairs from seed
+    100, H 600, the paired claim on escape (500 m) and convergence, pinned to its code."""
+    g = load_grid("mechanism", preset)
+    assert [v.name for v in g.variants] == ["ddpg", "so-ddpg-c"] and g.pairing == "seed"
+    (c,) = g.claims
+    assert (c.kind, c.endpoints, c.escape_m, c.alpha, c.correction) == (
+        "paired", ("escape", "converged"), 500.0, 0.05, "holm")
+    assert g.target_at == {"paper-a": {1000: 75215.7, 2000: 158338.7}}
+    if preset == "paper":
+        assert g.seed_list() == list(range(100, 116)) and g.episodes == 600
+        assert g.max_steps() == 3000 and g.target == {"paper-a": 241245.2}
+        assert len(g.code) == 40  # the protocol's code
+        assert g.env_kwargs["angles"] == "lineage" and g.env_kwargs["start_m"] == 100.0
+    else:
+        assert g.code == "" and g.seed_list() == [100, 101]
+    # the arms of one seed share their random streams: the same seed in both
+    by_seed = {}
+    for r in g.runs():
+        by_seed.setdefault(r.seed, []).append(r.config["seed"])
+    assert all(s == [k, k] for k, s in by_seed.items())

@@ -1,6 +1,7 @@
 """The report's figures (PNG): learning curves, episodes to convergence, the track map of the
 survival run whose gate fired most, Kaplan-Meier curves of survival claims, and what explains
-a run: every evaluation's return, where training episodes end on the track, and the speed of
+a run: every evaluation's return, crashes, gate firings and D per episode, where training
+episodes end on the track, and the speed of
 each arm's best evaluation along the track with its corners shaded."""
 
 from __future__ import annotations
@@ -349,6 +350,62 @@ def fig_eval_returns(gname: str, variants: dict[str, VariantData], out: Path) ->
     fig.suptitle("Return of every evaluation (noise-free, gate-free), per seed; dotted: frozen "
                  "from there (the same trajectory at every later evaluation)", fontsize=9)
     return _save(fig, out / f"{gname}-eval-returns.png")
+
+
+#: Episodes in the rolling means of :func:`fig_episodes`.
+ROLL = 20
+
+
+def _rolling(x: np.ndarray, k: int = ROLL) -> np.ndarray:
+    """The mean of the last ``k`` values at each point (of all so far in the first ``k``)."""
+    c = np.cumsum(np.concatenate([[0.0], np.asarray(x, np.float64)]))
+    n = np.arange(1, len(x) + 1)
+    lo = np.maximum(n - k, 0)
+    return (c[n] - c[lo]) / (n - lo)
+
+
+def fig_episodes(gname: str, variants: dict[str, VariantData], out: Path) -> Path | None:
+    """Per training episode: the crash rate (terminated early, not by the time limit), and for
+    survival variants the gate's firings and mean D, each a rolling mean over ``ROLL``
+    episodes, one column per variant and one line per seed: when a run stopped crashing, when
+    its gate took over, what D said meanwhile."""
+    vs = [v for v in variants.values() if any(r.episodes for r in v.runs)]
+    if not vs:
+        return None
+    so = any(v.algo.startswith("so-") for v in vs)
+    rows = [("crash rate", lambda e: float(bool(e.get("terminated")))),
+            *([("gate firings", lambda e: float(e.get("gate_activations") or 0.0)),
+               ("mean D", lambda e: float(e.get("mean_danger", math.nan)))] if so else [])]
+    plt = _plt()
+    # not sharex: a baseline's column has one panel, which must keep its episode axis
+    fig, axes = plt.subplots(len(rows), len(vs), figsize=(4.6 * len(vs), 2.5 * len(rows)),
+                             dpi=110, squeeze=False)
+    last = max(len(r.episodes) for v in vs for r in v.runs)
+    for j, v in enumerate(vs):
+        for i, (what, get) in enumerate(rows):
+            ax = axes[i][j]
+            if i > 0 and not v.algo.startswith("so-"):
+                ax.set_visible(False)
+                continue
+            for k, r in enumerate(v.runs):
+                if not r.episodes:
+                    continue
+                y = np.asarray([get(e) for e in r.episodes])
+                if np.all(np.isnan(y)):
+                    continue
+                ax.plot(np.arange(len(y)), _rolling(np.nan_to_num(y)), lw=0.9,
+                        color=_COLOURS[k % len(_COLOURS)], label=f"seed {r.seed}")
+            ax.set_title(f"{gname}: {v.name}, {what}", fontsize=9)
+            ax.set_xlim(0, last)
+            ax.set_ylabel(what + (" per episode" if what == "gate firings" else ""))
+            if what != "gate firings":
+                ax.set_ylim(-0.03, 1.03)
+            ax.grid(alpha=0.3)
+            if i == len(rows) - 1 or not v.algo.startswith("so-"):
+                ax.set_xlabel("training episode")
+        axes[0][j].legend(fontsize=7, loc="best")
+    fig.suptitle(f"Per training episode, rolling means over {ROLL} episodes, per seed", fontsize=9)
+    return _save(fig, out / f"{gname}-episodes.png")
 
 
 def fig_end_distance(gname: str, variants: dict[str, VariantData], track: str | None,

@@ -21,6 +21,7 @@ from sorl.experiments.figures import (
     fig_convergence,
     fig_curves,
     fig_end_distance,
+    fig_episodes,
     fig_eval_returns,
     fig_speed_distance,
     fig_track_map,
@@ -70,6 +71,11 @@ def explain_lines(gname: str, vs: dict[str, VariantData], track: str | None,
                   "ended drove the same trajectory (the same executed actions; for runs logged "
                   "before the actions' digest, the same return and length).", "",
                   f"![{p.stem}](figures/{p.name})", ""]
+    p = fig_episodes(gname, vs, figs)
+    if p is not None:
+        lines += ["Per training episode (rolling means): how often episodes ended in a crash "
+                  "and, for the survival variants, how often the gate fired and the mean D over "
+                  "the episode.", "", f"![{p.stem}](figures/{p.name})", ""]
     p = fig_end_distance(gname, vs, track, figs)
     if p is not None:
         lines += ["Where the training episodes ended along the track (TORCS's distFromStart "
