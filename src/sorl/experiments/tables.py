@@ -122,7 +122,7 @@ def marks_table(variants: dict[str, VariantData]) -> list[str]:
 
 def _r(variants: dict[str, VariantData], k: int) -> str:
     rs = sorted({v.target_at[k] for v in variants.values() if k in v.target_at})
-    return " / ".join(f"{r:.6g}" for r in rs)
+    return " / ".join(f"{r:.10g}" for r in rs)
 
 
 def survival_lines(gname: str, c: dict[str, Any], variants: dict[str, VariantData],
