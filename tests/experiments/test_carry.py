@@ -1,6 +1,7 @@
-"""``sorl reproduce --commit-checkpoints``: a run stopped at the time budget commits its
-checkpoint, a fresh clone of the repository resumes it from there (not from its first episode)
-and ends as a run never stopped, and the carry leaves the tree when the run completes."""
+"""``sorl reproduce --commit-checkpoints``: a run starts when some training fits in the piece,
+not all of it; stopped at the time budget it commits its checkpoint, a fresh clone of the
+repository resumes it from there (not from its first episode) and ends as a run never stopped,
+and the carry leaves the tree when the run completes."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from sorl.experiments import budget as bud
 from sorl.experiments import carry
 from sorl.experiments.grid import load_grid
 from sorl.experiments.manifest import ResultsError
@@ -44,13 +46,22 @@ def test_a_fresh_clone_resumes_a_carried_run(
     one = tmp_path / "one"
     assert not run_grids(grids, one, "quick", **kw).undone  # type: ignore[arg-type]
 
-    # piece 1, in the repository: the first run stops at the budget and commits its checkpoint
+    # piece 1, in the repository. At 40 steps/s (the fallback: no run is complete yet) a run
+    # of 6 episodes is predicted at 150 s (1000 steps an episode: the grid gives no
+    # max_episode_steps) and its stop margin (an episode and an evaluation) at 50 s: in a 90 s
+    # piece it would not start, but its first CARRY_MIN_S (here 1 s) of training fit. It
+    # starts, is told to stop 50 s before the end, and commits its checkpoint.
+    monkeypatch.setattr(bud, "CARRY_MIN_S", 1.0)
+    slow = {**kw, "fallback_rate": 40.0}
     res = repo / "docs" / "res"
-    stop_at = time.time() + 20
-    monkeypatch.setenv(ENV_VAR, str(stop_at + 0.5))
+    stop_at = time.time() + 90
+    r0 = run_grids(grids, tmp_path / "uncarried", "quick", stop_at=stop_at,
+                   **slow)  # type: ignore[arg-type]
+    assert len(r0.not_started) == 2 and not r0.stopped, r0  # without a carry: nothing fits
+    monkeypatch.setenv(ENV_VAR, str(stop_at - 40.0))  # its 3rd reset waits past the stop time
     r1 = run_grids(grids, res, "quick", stop_at=stop_at, commit=True, carry=True,
-                   **kw)  # type: ignore[arg-type]
-    assert len(r1.stopped) == 1 and r1.done == 0, r1
+                   **slow)  # type: ignore[arg-type]
+    assert len(r1.stopped) == 1 and r1.done == 0 and len(r1.not_started) == 1, r1
     rid = r1.stopped[0]
     stopped_at = len(read_jsonl(res / "runs" / rid / "episodes.jsonl"))
     tracked = _git(repo, "ls-tree", "-r", "--name-only", "HEAD").splitlines()

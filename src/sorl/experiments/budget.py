@@ -11,7 +11,9 @@ the complete runs of the results directory (:data:`FALLBACK_STEPS_PER_S` before 
 complete) and *steps per episode* the largest mean episode length of those runs (the run's
 ``max_episode_steps`` before any is complete). A run starts only when its prediction fits in
 what is left of the budget less its stop margin (:func:`stop_margin_s`); a run in flight is told
-to stop at the first episode end after ``budget end - stop margin``.
+to stop at the first episode end after ``budget end - stop margin``. When a stopped run's
+checkpoint is carried to the next piece (:mod:`sorl.experiments.carry`), a run starts when
+:data:`CARRY_MIN_S` of training fits instead.
 """
 
 from __future__ import annotations
@@ -37,6 +39,9 @@ STARTUP_S = 60.0
 #: Seconds reserved after the last episode of a stopped run: writing its checkpoint (the replay
 #: buffer), closing the simulator, the worker exiting.
 STOP_SLACK_S = 30.0
+#: With carried checkpoints (``--commit-checkpoints``) a run need not end within the piece: it
+#: starts when this much training after its start-up fits (less, if that is all it has left).
+CARRY_MIN_S = 600.0
 
 
 class BudgetError(SorlError, ValueError):

@@ -193,11 +193,15 @@ def run_grids(
         return bud.stop_margin_s(s.spec.config, rates, slack_s)
 
     def take() -> RunState | None:
-        """The next queued run whose prediction fits in the budget; the ones before it that do
-        not fit never will (time only runs out, and predictions only grow) and are dropped."""
+        """The next queued run whose prediction fits in the budget (with carried checkpoints:
+        whose first :data:`bud.CARRY_MIN_S` of training fit); the ones before it that do not fit
+        never will (time only runs out, and predictions only grow) and are dropped."""
         while queue:
             s = queue.pop(0)
-            need, left = predicted(s) + margin(s), stop_at - time.time()
+            need = predicted(s)
+            if carry and commit:  # it goes on in the next piece: some training must fit
+                need = min(need, startup_s + bud.CARRY_MIN_S)
+            need, left = need + margin(s), stop_at - time.time()
             if need <= left:
                 return s
             s.state = "unstarted"
