@@ -237,7 +237,8 @@ def test_the_mechanism_grid_is_the_protocols(preset: str) -> None:
     assert g.target_at == {"paper-a": {1000: 75215.7, 2000: 158338.7}}
     if preset == "paper":
         assert g.seed_list() == list(range(100, 116)) and g.episodes == 600
-        assert g.max_steps() == 3000 and g.target == {"paper-a": 241245.2}
+        assert g.max_steps() == 3000
+        assert g.target == {"paper-a": 241245.2, "paper-b": 169521.6}  # this setting's R*
         assert len(g.code) == 40  # the protocol's code
         assert g.env_kwargs["angles"] == "lineage" and g.env_kwargs["start_m"] == 100.0
     else:
