@@ -75,15 +75,26 @@ def test_sigterm_checkpoints_a_training_run_which_then_resumes(tmp_path: Path) -
 
 
 @pytest.mark.slow
-def test_sigterm_to_the_driver_stops_its_workers_with_checkpoints(tmp_path: Path) -> None:
+@pytest.mark.parametrize("carry", [False, True])
+def test_sigterm_to_the_driver_stops_its_workers_with_checkpoints(
+    tmp_path: Path, carry: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With ``--commit-checkpoints`` the checkpoint written at the stop is committed as well,
+    so that a fresh clone resumes the run (a session that ends by SIGTERM)."""
     text = MINI.read_text().replace('env = "InvertedPendulum-v5"',
                                     'env = "tests.experiments.pauseenv:PausingPendulum-v0"')
     text = text.replace("checkpoint_every = 1\n", "checkpoint_every = 100\n")  # none periodic
     text = text.replace("[env_kwargs]\nmax_episode_steps = 40\n", "")
     (tmp_path / "g.toml").write_text(text)
     res = tmp_path / "res"
+    if carry:
+        for k in ("GIT_AUTHOR_NAME", "GIT_AUTHOR_EMAIL", "GIT_COMMITTER_NAME",
+                  "GIT_COMMITTER_EMAIL"):
+            monkeypatch.setenv(k, "t@example.org" if k.endswith("EMAIL") else "t")
+        subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
     args = [*CMD, "reproduce", str(tmp_path / "g.toml"), "--preset", "quick", "--results",
-            str(res), "--workers", "1", "--no-progress", "--no-report"]
+            str(res), "--workers", "1", "--no-progress", "--no-report",
+            *(["--commit-checkpoints"] if carry else [])]
     # the first run's 3rd reset sleeps (as long as this test needs): the run is mid-way
     env = {**os.environ, ENV_VAR: str(time.time() + 600)}
 
@@ -104,6 +115,14 @@ def test_sigterm_to_the_driver_stops_its_workers_with_checkpoints(tmp_path: Path
     assert not (rd / "summary.json").exists()
     inv = json.loads((res / "manifest.json").read_text())["invocations"][-1]
     assert inv["finished"] is False
+    if carry:  # committed with its logs, as a fresh clone needs it
+        tracked = subprocess.run(["git", "ls-tree", "-r", "--name-only", "HEAD"], cwd=tmp_path,
+                                 capture_output=True, text=True, check=True).stdout.split()
+        run = f"res/runs/{rd.name}"
+        assert f"{run}/carry/latest.pkl" in tracked and f"{run}/episodes.jsonl" in tracked
+        assert (rd / "carry" / "latest.pkl").read_bytes() == \
+            (rd / "checkpoints" / "latest.pkl").read_bytes()
+        (rd / "checkpoints" / "latest.pkl").unlink()  # as on a fresh clone: the carry resumes
     out = subprocess.run(args, capture_output=True, text=True, timeout=480)
     assert out.returncode == 0, out.stderr
     after = read_jsonl(rd / "episodes.jsonl")

@@ -13,8 +13,9 @@ run ends (:mod:`sorl.experiments.commits`).
 With ``stop_at`` (``--time-budget``/``--until``) a run starts only when its pessimistic predicted
 duration fits (:mod:`sorl.experiments.budget`), and runs in flight stop at an episode end before
 it with a checkpoint (state ``stopped``, resumable, not committed as complete). With ``carry``
-as well (``--commit-checkpoints``) that checkpoint is committed, and a fresh clone resumes from
-it (:mod:`sorl.experiments.carry`).
+as well (``--commit-checkpoints``) that checkpoint is committed, as are those of the runs in
+flight when the grid is interrupted (Ctrl-C, SIGTERM), and a fresh clone resumes from it
+(:mod:`sorl.experiments.carry`).
 """
 
 from __future__ import annotations
@@ -325,7 +326,14 @@ def run_grids(
         out.interrupted = True
         raise
     finally:
-        backend.close(cancel=out.interrupted)
+        backend.close(cancel=out.interrupted)  # the workers have saved their checkpoints
+        if out.interrupted and carry and commit:
+            # a session's end (SIGTERM) or Ctrl-C: the runs in flight go on in the next piece
+            for s in running.values():
+                files = carries.carry(s.dir)
+                if files:
+                    keep(s, f"interrupted at episode {lines(s.dir / 'episodes.jsonl')}, "
+                         "checkpoint carried", carried=files)
         view.close()
         out.wall_s = time.perf_counter() - t0
         inv.update(wall_s=round(out.wall_s, 1), finished=not out.interrupted,
