@@ -37,6 +37,20 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(skip)
 
 
+def pausing_grid(tmp_path: Path) -> Path:
+    """The mini grid's DDPG arm alone on ``PausingPendulum-v0`` (tests.experiments.pauseenv),
+    with the env's own 40-step limit, written to ``tmp_path / "g.toml"``."""
+    text = MINI.read_text().replace('env = "InvertedPendulum-v5"',
+                                    'env = "tests.experiments.pauseenv:PausingPendulum-v0"')
+    text = text.replace('[[variant]]\nname = "so-ddpg"\nalgo = "so-ddpg"\n', "")
+    text = text.replace('[[claim]]\nid = 1\ntext = "SO-DDPG converges faster than DDPG '
+                        '(InvertedPendulum)"\nkind = "faster"\npairs = [["so-ddpg", "ddpg"]]\n',
+                        "")
+    g = tmp_path / "g.toml"
+    g.write_text(text.replace("max_episode_steps = 40\n", ""))
+    return g
+
+
 @pytest.fixture
 def mini_grid() -> Path:
     return MINI

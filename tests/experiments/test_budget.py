@@ -18,7 +18,7 @@ from sorl.experiments import budget as bud
 from sorl.experiments.grid import load_grid, run_id
 from sorl.experiments.runner import run_grids
 from sorl.runlog import read_jsonl
-from tests.experiments.conftest import MINI
+from tests.experiments.conftest import MINI, pausing_grid
 from tests.experiments.pauseenv import ENV_VAR
 
 
@@ -162,14 +162,7 @@ def test_nothing_fits_exit_3(tmp_path: Path, capsys: pytest.CaptureFixture[str])
 
 @pytest.mark.slow
 def test_grid_in_two_pieces_equals_one(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    text = MINI.read_text().replace('env = "InvertedPendulum-v5"',
-                                    'env = "tests.experiments.pauseenv:PausingPendulum-v0"')
-    text = text.replace('[[variant]]\nname = "so-ddpg"\nalgo = "so-ddpg"\n', "")
-    text = text.replace('[[claim]]\nid = 1\ntext = "SO-DDPG converges faster than DDPG '
-                        '(InvertedPendulum)"\nkind = "faster"\npairs = [["so-ddpg", "ddpg"]]\n',
-                        "")
-    (tmp_path / "g.toml").write_text(text.replace("max_episode_steps = 40\n", ""))
-    grids = [load_grid(str(tmp_path / "g.toml"), "quick")]
+    grids = [load_grid(str(pausing_grid(tmp_path)), "quick")]
     assert len(grids[0].runs()) == 2
     kw = {"workers": 1, "progress": False, "startup_s": 0.0, "slack_s": 0.0,
           "fallback_rate": 1e6}

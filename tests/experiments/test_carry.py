@@ -18,29 +18,17 @@ from sorl.experiments.grid import load_grid
 from sorl.experiments.manifest import ResultsError
 from sorl.experiments.runner import run_grids
 from sorl.runlog import read_jsonl
-from tests.experiments.conftest import MINI
+from tests.experiments.conftest import pausing_grid
 from tests.experiments.pauseenv import ENV_VAR
 from tests.experiments.test_budget import _strip
 from tests.experiments.test_commit import _git, repo  # noqa: F401 -- the fixture
-
-
-def _one_variant_grid(tmp_path: Path) -> Path:
-    text = MINI.read_text().replace('env = "InvertedPendulum-v5"',
-                                    'env = "tests.experiments.pauseenv:PausingPendulum-v0"')
-    text = text.replace('[[variant]]\nname = "so-ddpg"\nalgo = "so-ddpg"\n', "")
-    text = text.replace('[[claim]]\nid = 1\ntext = "SO-DDPG converges faster than DDPG '
-                        '(InvertedPendulum)"\nkind = "faster"\npairs = [["so-ddpg", "ddpg"]]\n',
-                        "")
-    g = tmp_path / "g.toml"
-    g.write_text(text.replace("max_episode_steps = 40\n", ""))
-    return g
 
 
 @pytest.mark.slow
 def test_a_fresh_clone_resumes_a_carried_run(
     tmp_path: Path, repo: Path, monkeypatch: pytest.MonkeyPatch  # noqa: F811
 ) -> None:
-    grids = [load_grid(str(_one_variant_grid(tmp_path)), "quick")]
+    grids = [load_grid(str(pausing_grid(tmp_path)), "quick")]
     kw = {"workers": 1, "progress": False, "startup_s": 0.0, "slack_s": 0.0,
           "fallback_rate": 1e6}
     one = tmp_path / "one"
