@@ -134,9 +134,11 @@ def run_grids(
     ``stop_at``: the Unix time the budget ends (0: none); ``startup_s``, ``slack_s`` and
     ``fallback_rate`` are the prediction's constants (:mod:`sorl.experiments.budget`);
     ``rates_from``: results directories whose complete runs also inform the prediction.
-    ``carry`` (with ``commit``): commit the checkpoint of a run stopped at ``stop_at``.
+    ``carry`` (with ``commit``): commit the checkpoints of the runs stopped at ``stop_at`` or
+    in flight when the grid is interrupted, and start a run when some of its training fits.
     """
     check_code(grids)
+    carry = carry and commit  # a carry is a commit
     manifest = prepare_results(results, grids, preset)
     for d in reuse:
         if read_manifest(d) is None:
@@ -200,7 +202,7 @@ def run_grids(
         while queue:
             s = queue.pop(0)
             need = predicted(s)
-            if carry and commit:  # it goes on in the next piece: some training must fit
+            if carry:  # it goes on in the next piece: some training must fit
                 need = min(need, startup_s + bud.CARRY_MIN_S)
             need, left = need + margin(s), stop_at - time.time()
             if need <= left:
@@ -298,14 +300,14 @@ def run_grids(
                     out.stopped.append(s.spec.run_id)
                     _write_status(s)
                     n = res["summary"]["episodes"]
-                    files = carries.carry(s.dir) if (carry and commit) else []
+                    files = carries.carry(s.dir) if carry else []
                     where = ("committed (resumable on a fresh clone)" if files
                              else "kept (resumable)")
                     view.log(f"[yellow]stopped[/] {s.who} at the time budget after {n} "
                              f"episodes, checkpoint {where}")
                     if files:
                         keep(s, f"stopped at episode {n}, checkpoint carried", carried=files)
-                    elif carry and commit:
+                    elif carry:
                         view.log(f"[yellow]not carried[/] {s.who}: no checkpoint in {s.dir} "
                                  "(trained on another node)")
                     continue
@@ -327,7 +329,7 @@ def run_grids(
         raise
     finally:
         backend.close(cancel=out.interrupted)  # the workers have saved their checkpoints
-        if out.interrupted and carry and commit:
+        if out.interrupted and carry:
             # a session's end (SIGTERM) or Ctrl-C: the runs in flight go on in the next piece
             for s in running.values():
                 files = carries.carry(s.dir)
