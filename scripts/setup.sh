@@ -38,7 +38,7 @@ if [ "$(cat "$STAMP" 2>/dev/null)" != "$WANT" ]; then
   say "installing sorl and its test extras into $VENV"
   "$VENV/bin/pip" install -q --upgrade pip || die "pip upgrade failed (is PyPI reachable?)"
   if [ "${SORL_NO_LOCK:-0}" = 1 ]; then
-    "$VENV/bin/pip" install -q -e "$REPO[test,ray,stats]" || die "pip install failed; see above"
+    "$VENV/bin/pip" install -q -e "$REPO[test,ray,stats,video,ui]" || die "pip install failed; see above"
   else
     "$VENV/bin/python" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))' \
       || die "requirements.lock is for Python 3.11; rerun with SORL_NO_LOCK=1 to install from the ranges"

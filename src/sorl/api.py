@@ -283,12 +283,14 @@ def evaluate(
     *,
     gate: bool = False,
     seed: int = 12345,
+    observer: Any = None,
 ) -> dict[str, Any]:
     """Deterministic episodes without exploration noise, as SB3's ``evaluate_policy``:
     ``{"mean_return", "std_return", "returns", "mean_length", "survived", ...}``.
 
     ``gate=True`` acts through the survival gate (SO agents only). Episodes are reset with seeds
     derived from ``seed``, so two calls with the same agent give the same returns.
+    ``observer`` sees every reset and step (:class:`sorl.video.EpisodeRecorder` records them).
     """
     import numpy as np
 
@@ -298,7 +300,7 @@ def evaluate(
         raise ConfigError(f"episodes must be >= 1, got {episodes}")
     if gate and not agent.survival:
         raise ConfigError(f"gate=True needs a survival agent (so-...); {agent.cfg.algo} has none")
-    ev = run_episodes(agent, env, episodes, seed, 0, gate=gate)
+    ev = run_episodes(agent, env, episodes, seed, 0, gate=gate, observer=observer)
     rets = [float(r) for r in ev["returns"]]
     out: dict[str, Any] = {
         "mean_return": float(np.mean(rets)),

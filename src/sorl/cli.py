@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import sys
 import tomllib
 import traceback
@@ -242,23 +243,47 @@ def _evaluate(argv: list[str]) -> int:
     p.add_argument("--seed", type=int, default=12345,
                    help="seed of the episode resets (default: 12345)")
     p.add_argument("--json", action="store_true", help="print the result as one JSON line")
+    p.add_argument("--video", action="append", type=_video_path, metavar="FILE",
+                   help="record the episodes to FILE (.mp4, or .gif; repeat for both) with "
+                        "speed, actions, D and the gate drawn on each frame (TORCS: a real "
+                        "window under Xvfb, at the simulator's real-time pace)")  # fmt: skip
+    p.add_argument("--clip", type=_clip, metavar="FROM:TO",
+                   help="with --video: only the frames between FROM and TO metres raced "
+                        "(g-track-1's decisive corner: 930:1030)")  # fmt: skip
     ns = p.parse_args(argv)
     if ns.episodes < 1:
         p.error("--episodes must be >= 1")
+    if ns.clip is not None and not ns.video:
+        p.error("--clip needs --video")
     from sorl import api, checkpoint
 
     payload = checkpoint.load(ns.run_dir)
     cfg = payload["config"]
-    env = api.make_env(cfg.env, **cfg.env_kwargs)
+    render = {"render_mode": "rgb_array"} if ns.video else {}
+    env = api.make_env(cfg.env, **cfg.env_kwargs, **render)
+    recorder = None
     try:
         agent = api.load(ns.run_dir, env)
         if ns.gate and not agent.survival:
             p.error(f"--gate needs a survival agent; {cfg.algo} has no gate")
-        ev = api.evaluate(agent, env, ns.episodes, gate=ns.gate, seed=ns.seed)
+        if ns.video:
+            from sorl.video import recorder_for
+
+            recorder = recorder_for(env, ns.video, agent, title=f"{cfg.algo} seed {cfg.seed}",
+                                    clip=ns.clip)  # fmt: skip
+        ev = api.evaluate(agent, env, ns.episodes, gate=ns.gate, seed=ns.seed, observer=recorder)
+    except BaseException:
+        if recorder is not None:
+            recorder.abort()
+        raise
     finally:
         env.close()
+    videos = recorder.close() if recorder is not None else []
     if ns.json:
-        print(json.dumps({"run": str(ns.run_dir), "algo": cfg.algo, "env": cfg.env, **ev}))
+        out = {"run": str(ns.run_dir), "algo": cfg.algo, "env": cfg.env, **ev}
+        if videos:
+            out["videos"] = videos
+        print(json.dumps(out))
         return 0
     line = (f"sorl evaluate: {cfg.algo} on {cfg.env}: return {ev['mean_return']:.1f} +/- "
             f"{ev['std_return']:.1f} over {ns.episodes} episode(s) (mean length "
@@ -266,7 +291,31 @@ def _evaluate(argv: list[str]) -> int:
     if ns.gate:
         line += f", gate activations {ev['gate_activations']:.1f} per episode"
     print(line + ")")
+    for v in videos:
+        print(f"sorl evaluate: video {v['path']} ({v['frames']} frames at {v['fps']:g} fps, "
+              f"{v['avoid']} marked AVOID)")  # fmt: skip
     return 0
+
+
+def _video_path(text: str) -> Path:
+    from sorl.video import check_video_path
+
+    try:
+        return check_video_path(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _clip(text: str) -> tuple[float, float]:
+    a, sep, b = text.partition(":")
+    try:
+        lo, hi = float(a), float(b)
+    except ValueError:
+        lo = hi = math.nan
+    if not sep or not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo < hi):
+        raise argparse.ArgumentTypeError(f"expected FROM:TO metres with 0 <= FROM < TO "
+                                         f"(e.g. 930:1030), not {text!r}")  # fmt: skip
+    return lo, hi
 
 
 def _torcs(argv: list[str]) -> int:

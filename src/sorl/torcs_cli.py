@@ -49,9 +49,30 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--render-size", type=_size, default=(640, 480), metavar="WxH",
                    help="with --render: window size (default 640x480)")  # fmt: skip
     d.add_argument("--camera", default="behind", type=_camera,
-                   help="with --render: behind (default), close, bonnet, side, top, tv, "
-                        "or TORCS's LIST/INDEX")  # fmt: skip
+                   help="with --render or --video: behind (default), close, bonnet, side, top, "
+                        "tv, or TORCS's LIST/INDEX")  # fmt: skip
+    d.add_argument("--video", action="append", type=_video_path, metavar="FILE",
+                   help="record the episode to FILE (.mp4, or .gif; repeat for both) with "
+                        "speed, actions, D and the gate drawn on each frame (a real TORCS "
+                        "window under Xvfb, at its real-time pace)")  # fmt: skip
+    d.add_argument("--clip", type=_clip, metavar="FROM:TO",
+                   help="with --video: only the frames between FROM and TO metres raced")
     return p
+
+
+def _video_path(text: str) -> Path:
+    from sorl.video import check_video_path
+
+    try:
+        return check_video_path(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _clip(text: str) -> tuple[float, float]:
+    from sorl.cli import _clip as clip
+
+    return clip(text)
 
 
 def _camera(text: str) -> str:
@@ -175,7 +196,12 @@ def _policy(spec: str, target_kmh: float, action_mode: str) -> Any:
     import sorl  # lazily: pulls in jax
 
     agent = sorl.load(path)  # type: ignore[attr-defined]
-    return lambda obs: agent.act(obs, deterministic=True)
+
+    def act(obs: Any) -> Any:
+        return agent.act(obs, deterministic=True)
+
+    act.agent = agent  # type: ignore[attr-defined]  # the video's D
+    return act
 
 
 @dataclass
@@ -192,13 +218,18 @@ class _Episode:
 
 
 def _episode(
-    env: Any, obs: Any, policy: Any, after_step: Callable[[int, bool], None] | None = None
+    env: Any, obs: Any, policy: Any, after_step: Callable[[int, bool], None] | None = None,
+    observer: Any = None,
 ) -> _Episode:
-    """Drive ``env`` from ``obs`` until the episode ends; ``after_step(steps, done)`` each step."""
+    """Drive ``env`` from ``obs`` until the episode ends; ``after_step(steps, done)`` each step,
+    and ``observer.step`` (:class:`sorl.video.EpisodeRecorder`) too."""
     ep = _Episode()
     t0 = time.perf_counter()
     while True:
-        obs, r, term, trunc, ep.info = env.step(policy(obs))
+        prev, a = obs, policy(obs)
+        obs, r, term, trunc, ep.info = env.step(a)
+        if observer is not None:
+            observer.step(prev, a, float(r), ep.info, {})
         ep.steps += 1
         ep.ret += float(r)
         s = ep.info["sensors"]
@@ -237,7 +268,9 @@ def _drive(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise _UsageError(str(exc)) from None
     policy = _policy(args.policy, args.target_kmh, args.action_mode)
-    if args.render is not None:
+    if args.clip is not None and not args.video:
+        raise _UsageError("--clip needs --video")
+    if args.render is not None or args.video:
         if args.render_every < 1:
             raise _UsageError("--render-every must be positive")
         return _drive_rendered(track, policy, args)
@@ -267,57 +300,89 @@ def _drive(args: argparse.Namespace) -> int:
 
 
 def _drive_rendered(track: Any, policy: Any, args: argparse.Namespace) -> int:
-    """Drive one episode in a TORCS window under Xvfb, saving screenshots into ``args.render``."""
+    """Drive one episode in a TORCS window under Xvfb: screenshots into ``args.render`` every
+    ``args.render_every`` steps, and/or a video per ``args.video``."""
     from sorl.envs.torcs import render
+    from sorl.envs.torcs.env import TorcsLaneKeepingEnv
     from sorl.envs.torcs.launcher import TorcsNotInstalled
+    from sorl.errors import SimulatorError
 
     if missing := render.render_problems():
-        print(f"sorl torcs: error: --render needs: {'; '.join(missing)}; "
+        what = "--render" if args.render is not None else "--video"
+        print(f"sorl torcs: error: {what} needs: {'; '.join(missing)}; "
               f"{render.INSTALL_RENDER_HINT}", file=sys.stderr)  # fmt: skip
         return 1
     every, size, camera = args.render_every, tuple(args.render_size), args.camera
-    out: Path = args.render
-    out.mkdir(parents=True, exist_ok=True)
-    for old in [*out.glob("step_*.png"), *out.glob("menu_*.png")]:  # a previous run's
-        old.unlink()
-    t_start = time.perf_counter()
+    out: Path | None = args.render
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        for old in [*out.glob("step_*.png"), *out.glob("menu_*.png")]:  # a previous run's
+            old.unlink()
     try:
-        session, env, obs = render.start_race(
-            track, out, size=size, camera=camera, reward=args.reward,
-            action_mode=args.action_mode, max_episode_steps=args.max_steps,
+        env = TorcsLaneKeepingEnv(
+            track.id, reward=args.reward, action_mode=args.action_mode,
+            max_episode_steps=args.max_steps, render_mode="rgb_array", render_size=size,
+            camera=camera,
         )  # fmt: skip
-    except TorcsNotInstalled as exc:
+    except (TorcsNotInstalled, render.RenderError) as exc:
         print(f"sorl torcs: error: {exc}", file=sys.stderr)
         return 1
-    except render.RaceStartFailed as exc:
-        print(f"sorl torcs: error: --render: {exc}", file=sys.stderr)
-        return 1
+    recorder = None
     shots: list[Path] = []
     try:
+        if args.video:
+            from sorl.video import recorder_for
+
+            recorder = recorder_for(env, args.video, getattr(policy, "agent", None),
+                                    title=f"{args.policy} on {track.id}", clip=args.clip)
+            if args.action_mode == "2d":
+                recorder.action_names = ("steer", "pedal")
+        t_start = time.perf_counter()
+        try:
+            obs, info = env.reset()
+        except SimulatorError as exc:
+            where = ""
+            if out is not None and env.menu_frames:
+                for i, img in enumerate(env.menu_frames):
+                    img.save(out / f"menu_{i}.png")
+                where = f" (menu screens seen: {out}/menu_*.png)"
+            print(f"sorl torcs: error: {exc}{where}", file=sys.stderr)
+            return 1
         startup = time.perf_counter() - t_start
-        assert session.x is not None
-        grab = session.x.grab
 
         def shot(step: int) -> None:
-            p = out / f"step_{step:05d}.png"
-            grab().save(p)
-            shots.append(p)
+            if out is not None:
+                p = out / f"step_{step:05d}.png"
+                Image.fromarray(env.render()).save(p)
+                shots.append(p)
 
         def after_step(steps: int, done: bool) -> None:
             if steps % every == 0 or done:
                 shot(steps)
 
+        from PIL import Image
+
         shot(0)
-        ep = _episode(env, obs, policy, after_step)
+        if recorder is not None:
+            recorder.reset(0, obs, info)
+        ep = _episode(env, obs, policy, after_step, recorder)
+    except BaseException:
+        if recorder is not None:
+            recorder.abort()
+        raise
     finally:
         env.close()
-        session.close()
+    videos = recorder.close() if recorder is not None else []
     _summary(track, args, ep)
     print(f"startup      {startup:.1f} s (Xvfb, TORCS menus, race loading, handshake)")
     print(f"wall         {ep.wall:.2f} s ({ep.steps / ep.wall:.0f} steps/s, "
           "TORCS's real-time pace)")  # fmt: skip
-    print(f"screenshots  {len(shots)} in {out} (every {every} steps, {size[0]}x{size[1]}, "
-          f"camera {camera})")  # fmt: skip
+    if out is not None:
+        print(f"screenshots  {len(shots)} in {out} (every {every} steps, {size[0]}x{size[1]}, "
+              f"camera {camera})")  # fmt: skip
+    for v in videos:
+        print(f"video        {v['path']} ({v['frames']} frames at {v['fps']:g} fps, "
+              f"{size[0]}x{size[1]}, camera {camera})")  # fmt: skip
     return 0
 
 

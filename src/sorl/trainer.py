@@ -86,6 +86,7 @@ def evaluate(
     gate: bool = False,
     marks: tuple[int, ...] = (),
     trace: bool = False,
+    observer: Any = None,
 ) -> dict[str, Any]:
     """Deterministic episodes without noise (and, with ``gate``, through the survival gate).
 
@@ -94,7 +95,9 @@ def evaluate(
     output was at the box's edge; ``saturated_high``: at its upper edge), ``distance``
     (distance raced, where the env reports it), per step of ``marks`` the return and survival up
     to that step (``return_at``, ``survived_at``), and with ``trace`` the first episode's
-    per-step ``trace``."""
+    per-step ``trace``. ``observer`` (e.g. :class:`sorl.video.EpisodeRecorder`) is told of
+    every reset (``reset(k, obs, info)``) and step (``step(obs, action, reward, info, gate)``,
+    ``gate`` with the gate's ``danger`` and ``fired``, empty when ungated)."""
     rets, lens, survived, fired, dists = [], [], [], [], []
     failures: list[str] = []  # sim_failure of the episodes the simulator cut short
     actions: list[np.ndarray] = []
@@ -104,7 +107,9 @@ def evaluate(
     alive_at: dict[int, list[bool]] = {m: [] for m in marks}
     tr: _Trace | None = None
     for k in range(episodes):
-        obs, _ = env.reset(seed=episode_seed(seed, index * 1000 + k, stream=1))
+        obs, info = env.reset(seed=episode_seed(seed, index * 1000 + k, stream=1))
+        if observer is not None:
+            observer.reset(k, obs, info)
         g = agent.new_gate() if gate else None  # type: ignore[attr-defined]
         t = _Trace() if trace and k == 0 else None
         ret, n, f = 0.0, 0, 0
@@ -122,7 +127,10 @@ def evaluate(
             sat += np.abs(na) >= SATURATED
             top += na >= SATURATED
             actions.append(a)
+            prev = obs
             obs, r, term, trunc, info = env.step(a)
+            if observer is not None:
+                observer.step(prev, a, float(r), info, gi)
             if g is not None:
                 g.reward(float(r))
             if t is not None:

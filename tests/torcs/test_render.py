@@ -1,15 +1,10 @@
 """``sorl torcs drive --render DIR``: a real TORCS window under Xvfb, screenshots, cleanup.
 
-The rendered tests need Xvfb, xdotool and Mesa's software GL: when they are missing, the
-fixture runs ``scripts/install-render.sh`` once (root or sudo, Debian); if that fails the tests
-are skipped, or fail with ``SORL_REQUIRE_TORCS=1``.
+The rendered tests need Xvfb, xdotool and Mesa's software GL (the ``render_tools`` fixture of
+conftest.py installs them or skips).
 """
 
 from __future__ import annotations
-
-import os
-import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,26 +14,10 @@ from test_torcs_real import torcs_pids
 from sorl.envs.torcs import render
 from sorl.torcs_cli import main
 
-REPO = Path(__file__).resolve().parents[2]
-
 
 def our_processes() -> set[int]:
     """Live (non-zombie) Xvfb/torcs-bin processes whose parent is this test process."""
     return torcs_pids(names=("Xvfb", "torcs-bin"))
-
-
-@pytest.fixture(scope="module")
-def render_tools() -> None:
-    if not render.render_problems():
-        return
-    r = subprocess.run(
-        [str(REPO / "scripts" / "install-render.sh")], capture_output=True, text=True, check=False
-    )
-    if missing := render.render_problems():
-        msg = f"--render tools missing: {'; '.join(missing)} ({r.stderr.strip()})"
-        if os.environ.get("SORL_REQUIRE_TORCS") == "1":
-            pytest.fail(msg)
-        pytest.skip(msg)
 
 
 def test_bad_render_options_are_usage_errors(capsys):
@@ -65,10 +44,14 @@ def test_prepare_local_writes_a_windowed_quick_race(tmp_path):
     from sorl.envs.torcs.tracks import resolve_track
 
     local = render.prepare_local(
-        find_install(), resolve_track("e-track-2"), tmp_path, size=(800, 600), camera="top"
+        find_install(), resolve_track("e-track-2"), tmp_path, size=(800, 600), camera="top",
+        damage=True, start_m=100.0,
     )
     race = (local / "config/raceman/quickrace.xml").read_text()
     assert 'val="e-track-2"' in race and 'val="sorlbridge"' in race
+    # the race's settings are the headless race's (the lineage's start and damage here)
+    assert '<attnum name="distance to start" val="100"/>' in race
+    assert '<attnum name="damage factor" val="1.0"/>' in race
     assert 'val="normal"' in race and "results only" not in race
     screen = (local / "config/screen.xml").read_text()
     assert '<attnum name="x" val="800"/>' in screen and '<attnum name="y" val="600"/>' in screen

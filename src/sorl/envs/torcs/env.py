@@ -8,6 +8,12 @@ robot (0.02 s of simulated time; 0.022 s after the start countdown, see docs/tor
 or silent simulator is detected within ``sim_timeout_s``, killed, and reported as a truncation
 with ``info["sim_failure"]``; one that dies before the first observation of an episode is
 relaunched by ``reset`` itself.
+
+``render_mode="rgb_array"`` races in a real TORCS window under Xvfb instead (:mod:`sorl.envs.
+torcs.render`): each ``reset`` starts a windowed race with the same settings (a few seconds),
+the race runs at TORCS's real-time pace, and ``render()`` returns the window as an RGB array,
+so that ``gymnasium.wrappers.RecordVideo`` works unchanged. ``render_mode=None``, the default,
+is the headless race and never touches that code.
 """
 
 from __future__ import annotations
@@ -164,9 +170,14 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
         fork_server: start each race after the first from a fork of the launched TORCS, made
             at the start of its race, instead of relaunching (~2 ms against ~13-15 ms; the same
             episodes bit for bit, docs/torcs.md). A failure falls back to a relaunch.
+        render_mode: None (headless) or ``"rgb_array"``: race in a TORCS window under Xvfb
+            (scripts/install-render.sh) whose frame ``render()`` returns, uint8 (H, W, 3).
+        render_size: ``(width, height)`` of that window.
+        camera: its camera (:data:`sorl.envs.torcs.render.CAMERAS` or ``"LIST/INDEX"``).
     """
 
-    metadata = {"render_modes": []}  # noqa: RUF012 -- Gymnasium's convention
+    # 50 frames per second: one frame per 0.02 s control step, the simulator's own time.
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}  # noqa: RUF012 -- Gymnasium's
 
     def __init__(
         self,
@@ -197,7 +208,15 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
         off_track_reward: float | None = None,
         stuck: str = "sorl",
         backwards: str = "sorl",
+        render_mode: str | None = None,
+        render_size: tuple[int, int] = (640, 480),
+        camera: str = "behind",
     ) -> None:
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', not {render_mode!r}")
+        if render_mode is not None and server is not None:
+            raise ValueError("render_mode='rgb_array' races in a TORCS window of its own; it "
+                             "cannot render an external server (drop server= or render_mode=)")
         if reward not in REWARDS:
             raise ValueError(f"reward must be one of {REWARDS}, not {reward!r}")
         if action_mode not in ("3d", "2d"):
@@ -244,6 +263,7 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
         self.info_sensors = bool(info_sensors)
         self.reply_timeout_s = reply_timeout_ms / 1000.0
         self._last_step_t = 0.0
+        self._last_action = (0.0, 0.0, 0.0)
         self._paused = False
 
         inf = np.inf
@@ -257,9 +277,23 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
         else:
             self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
 
+        self.render_mode = render_mode
         self._launcher: Any = None
         self._server: tuple[str, int] | None = None
-        if server is not None:
+        self._window: Any = None  # the windowed race (render_mode="rgb_array")
+        self._window_kw: dict[str, Any] = {}
+        #: screenshots of the menus a failed windowed start passed (PIL images)
+        self.menu_frames: list[Any] = []
+        if render_mode is not None:
+            self._window_kw = self._windowed(
+                track, render_size, camera, fuel=fuel, damage=damage, start_m=self.start_m,
+                reply_timeout_ms=reply_timeout_ms, max_timeouts=max_robot_timeouts,
+            )  # fmt: skip
+            self._robot_gear = gears == "robot-rpm"
+            # a window drawn by software GL can lag a real-time race by far more than a
+            # headless step takes
+            self.sim_timeout_s = max(self.sim_timeout_s, 10.0)
+        elif server is not None:
             host, _, p = server.rpartition(":")
             if not host or not p.isdigit():
                 raise ValueError(f"server must be 'host:port', not {server!r}")
@@ -290,11 +324,33 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
         self.last_reset_ms = math.nan  #: wall time of the last reset
 
     # -- helpers ----------------------------------------------------------------------------
+    @staticmethod
+    def _windowed(
+        track: str, size: tuple[int, int], camera: str, **race: Any
+    ) -> dict[str, Any]:
+        """The windowed race's arguments, checked now so that a bad one fails at construction."""
+        from sorl.envs.torcs import render
+        from sorl.envs.torcs.tracks import resolve_track
+
+        w, h = (int(v) for v in size)
+        if not (160 <= w <= 4096 and 120 <= h <= 4096):
+            raise ValueError(f"render_size must be (width, height) within 160x120 ... 4096x4096, "
+                             f"not {size!r}")  # fmt: skip
+        render.parse_camera(camera)
+        if missing := render.render_problems():
+            raise render.RenderError(f"render_mode='rgb_array' needs: {'; '.join(missing)}; "
+                                     f"{render.INSTALL_RENDER_HINT}")  # fmt: skip
+        return {"track": resolve_track(track), "size": (w, h), "camera": camera, **race}
+
     @property
     def port(self) -> int:
         """The UDP port this instance talks to."""
+        if self._window is not None:
+            return int(self._window.port)
         if self._server is not None:
             return self._server[1]
+        if self._launcher is None:
+            return 0  # a windowed env before its first reset
         return int(self._launcher.port)
 
     @property
@@ -352,6 +408,9 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
             self._client = None
         if self._launcher is not None:
             self._launcher.stop()
+        if self._window is not None:
+            self._window.close()
+            self._window = None
         self._proc = None
 
     # -- Gymnasium API ----------------------------------------------------------------------
@@ -361,7 +420,9 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
         """Start a fresh race. TORCS is deterministic, so ``seed`` only seeds ``np_random``."""
         super().reset(seed=seed)
         t0 = time.perf_counter()
-        if self._server is not None:
+        if self._window_kw:
+            s = self._window_first_obs()
+        elif self._server is not None:
             self._restart_external()
             try:
                 s = self._recv()
@@ -419,6 +480,42 @@ class TorcsLaneKeepingEnv(gym.Env[np.ndarray, np.ndarray]):
             f"TORCS sent no first observation in {self.reset_attempts} launches "
             f"({', '.join(reasons)}); see the TORCS output logged above, or raise reset_attempts"
         )
+
+    def _window_first_obs(self) -> dict[str, Any]:
+        """A new windowed race (the last one is closed: a race that ended in a window cannot be
+        restarted) and its first observation; ``reset_attempts`` tries."""
+        from sorl.envs.torcs.render import RenderError, WindowedTorcs
+
+        reasons: list[str] = []
+        for _ in range(self.reset_attempts):
+            self._kill()
+            self._window = WindowedTorcs(**self._window_kw)
+            try:
+                self._window.start()
+                self._proc = self._window.torcs
+                self._client = ScrClient(self._window.port, angles=self.angles)
+                self._client.handshake(timeout=30.0, retry_interval=1.0, alive=self._proc.alive)
+                return self._recv()
+            except (RenderError, ScrTimeout, ScrClosed, _SimFailure, OSError) as exc:
+                reason = exc.reason if isinstance(exc, _SimFailure) else str(exc) or "closed"
+                reasons.append(reason)
+                self.sim_failures += 1
+                self.menu_frames = list(self._window.menu_frames)
+                log.warning("windowed TORCS failed to start a race (retrying): %s", reason)
+        self._kill()
+        raise SimulatorError(
+            f"the windowed TORCS started no race in {self.reset_attempts} attempts "
+            f"({'; '.join(reasons)}); run scripts/install-render.sh, or raise reset_attempts"
+        )
+
+    def render(self) -> np.ndarray | None:
+        """The TORCS window now, uint8 (height, width, 3), with ``render_mode="rgb_array"``;
+        None without a render mode (Gymnasium's convention)."""
+        if self.render_mode is None:
+            return None
+        if self._window is None or self._window.x is None:
+            raise RuntimeError("call reset() before render(): the window opens with the race")
+        return np.asarray(self._window.x.grab(), dtype=np.uint8)
 
     def _restart_external(self) -> None:
         assert self._server is not None

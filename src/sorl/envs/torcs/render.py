@@ -10,9 +10,9 @@
 3. ``torcs-bin`` without ``-r`` on that display (Mesa's software GL), and synthetic Return key
    presses (``xdotool``) through splash → main menu → *Race* → the first race (ours) →
    *New Race*; each press waits for the previous screen to be drawn and stable;
-4. the robot then waits for an SCR client as in every race: the env connects to it as an
-   external server (``TorcsLaneKeepingEnv(server=...)``) and drives, and the X screen is grabbed
-   (Pillow's ``ImageGrab`` over XCB) every N steps.
+4. the robot then waits for an SCR client as in every race:
+   ``TorcsLaneKeepingEnv(render_mode="rgb_array")`` starts one such race per episode, drives it,
+   and ``render()`` grabs the X screen (Pillow's ``ImageGrab`` over XCB).
 
 The race runs at TORCS's real-time pace (≈ 45 steps/s). Every process is started in its own
 process group under ``setpriv --pdeathsig KILL`` (:mod:`sorl.envs.torcs.procs`, the launcher's
@@ -49,7 +49,6 @@ from sorl.envs.torcs.launcher import (
 __all__ = [
     "CAMERAS",
     "INSTALL_RENDER_HINT",
-    "RaceStartFailed",
     "RenderError",
     "WindowedTorcs",
     "XServer",
@@ -57,7 +56,6 @@ __all__ = [
     "parse_camera",
     "prepare_local",
     "render_problems",
-    "start_race",
 ]
 
 INSTALL_RENDER_HINT = "run scripts/install-render.sh (installs xvfb, xdotool, libgl1-mesa-dri)"
@@ -204,8 +202,10 @@ def prepare_local(
     camera: str = "behind",
     fuel: bool = False,
     damage: bool = False,
+    start_m: float = 25.0,
 ) -> Path:
-    """Write the private ``-l`` directory of a windowed quick race on ``track``; returns it."""
+    """Write the private ``-l`` directory of a windowed quick race on ``track`` (``fuel``,
+    ``damage`` and ``start_m`` as in a headless race); returns it."""
     local = copy_local(install, dest)
     cfg, sys_cfg = local / "config", install.data / "config"
     (cfg / "raceman").mkdir(parents=True, exist_ok=True)
@@ -227,7 +227,8 @@ def prepare_local(
     # crashes the menu), so all are copied; ours replaces the quick race and sorts first.
     for f in (sys_cfg / "raceman").glob("*.xml"):
         shutil.copyfile(f, cfg / "raceman" / f.name)
-    race = race_xml(track, fuel=fuel, damage=damage, display_mode="normal", priority=1)
+    race = race_xml(track, fuel=fuel, damage=damage, start_m=start_m, display_mode="normal",
+                    priority=1)  # fmt: skip
     (cfg / "raceman" / "quickrace.xml").write_text(race)
     return local
 
@@ -236,7 +237,9 @@ class WindowedTorcs:
     """``torcs-bin`` in its menu mode on an :class:`XServer`, driven to a race on ``track``.
 
     After :meth:`start` the sorlbridge robot listens on :attr:`port` like in any race; connect
-    with ``TorcsLaneKeepingEnv(server=f"127.0.0.1:{port}")``.
+    with ``TorcsLaneKeepingEnv(server=f"127.0.0.1:{port}")``, or let
+    ``TorcsLaneKeepingEnv(render_mode="rgb_array")`` run one. ``fuel``, ``damage`` and
+    ``start_m`` are the race's, as in a headless race.
     """
 
     def __init__(
@@ -248,8 +251,12 @@ class WindowedTorcs:
         reply_timeout_ms: int = 10000,
         max_timeouts: int = 3,
         menu_timeout: float = 30.0,
+        fuel: bool = False,
+        damage: bool = False,
+        start_m: float = 25.0,
     ) -> None:
         self.install = find_install()
+        self.race = {"fuel": fuel, "damage": damage, "start_m": start_m}
         self.track = track
         self.size = size
         self.camera = camera
@@ -274,7 +281,7 @@ class WindowedTorcs:
     def start(self) -> None:
         """Start Xvfb and TORCS and drive the menus to the race (the robot then listens)."""
         local = prepare_local(self.install, self.track, self._tmp, size=self.size,
-                              camera=self.camera)  # fmt: skip
+                              camera=self.camera, **self.race)  # fmt: skip
         for attempt in range(3):  # another X server may take the display number first
             try:
                 self.x = XServer(*self.size)
@@ -361,48 +368,3 @@ class WindowedTorcs:
         for what in ("the splash screen", "the main menu", "the race menu", "our race's menu"):
             screen = self._wait_screen(screen, deadline, what)
             self._xdotool("key", "--window", self.window, "Return")
-
-
-class RaceStartFailed(RenderError):
-    """Every attempt of :func:`start_race` failed (the message has each attempt's reason)."""
-
-
-def start_race(
-    track: Any,
-    out: Path,
-    *,
-    size: tuple[int, int] = (640, 480),
-    camera: str = "behind",
-    attempts: int = 2,
-    **env_kwargs: Any,
-) -> tuple[WindowedTorcs, Any, Any]:
-    """A windowed race with an identified env (``TorcsLaneKeepingEnv(**env_kwargs)`` on it) and
-    its first observation; retried once (a menu step can be missed on a very slow machine). On
-    failure the menu screens seen are saved as ``out/menu_*.png``."""
-    from sorl.envs.torcs.env import TorcsLaneKeepingEnv
-
-    errors = []
-    for attempt in range(attempts):
-        session = WindowedTorcs(track, size=size, camera=camera)
-        env = None
-        try:
-            session.start()
-            env = TorcsLaneKeepingEnv(
-                track.id, server=f"127.0.0.1:{session.port}", sim_timeout_s=10.0, **env_kwargs
-            )
-            # sorlbridge shifts by itself ((autogear 1)), as in a plain `drive`; server= turns
-            # that off because a foreign SCR server could not.
-            env._robot_gear = True
-            obs, _ = env.reset()
-            return session, env, obs
-        except BaseException as exc:
-            if env is not None:
-                env.close()
-            session.close()
-            if not isinstance(exc, (RenderError, RuntimeError, OSError)):
-                raise  # Ctrl-C, bugs
-            errors.append(f"attempt {attempt + 1}: {exc}")
-            if attempt == attempts - 1:
-                for i, img in enumerate(session.menu_frames):
-                    img.save(out / f"menu_{i}.png")
-    raise RaceStartFailed("; ".join(errors) + f" (menu screens seen: {out}/menu_*.png)")

@@ -1,0 +1,371 @@
+"""Videos of a driving agent: rendered frames with an overlay, written as MP4 or GIF.
+
+The overlay of each frame shows what the agent saw and did at that step: step and simulated
+time, speed, distance raced, return so far, the executed steer / throttle / brake as bars, the
+NA function's danger D of the step's pair, and, when the survival gate executed the avoidance
+action instead of the policy's, a red frame and the word AVOID.
+
+MP4 goes through imageio-ffmpeg (its bundled ffmpeg; the ``video`` extra), GIF through Pillow.
+Files are written under a temporary name and renamed when complete, so a crashed recording
+never leaves a truncated file under the name asked for.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "AVOID_RGB",
+    "FORMATS",
+    "EpisodeRecorder",
+    "FrameInfo",
+    "VideoWriter",
+    "check_video_path",
+    "overlay",
+    "read_video",
+    "recorder_for",
+]
+
+FORMATS = (".mp4", ".gif")
+#: The colour of the frame drawn around a step whose action was the avoidance action.
+AVOID_RGB = (230, 30, 30)
+_PANEL_RGB = (12, 12, 16)
+_BORDER = 6
+_VIDEO_HINT = "install the video extra (scripts/setup.sh installs it: pip install 'sorl[video]')"
+
+
+def check_video_path(path: str | Path) -> Path:
+    """``path`` as a Path if its extension is one of :data:`FORMATS` and its folder can be
+    made; ValueError naming the fix otherwise."""
+    p = Path(path)
+    if p.suffix.lower() not in FORMATS:
+        raise ValueError(f"video file {str(p)!r} must end in {' or '.join(FORMATS)}")
+    if p.exists() and p.is_dir():
+        raise ValueError(f"video file {str(p)!r} is a directory; name a file")
+    return p
+
+
+@dataclass
+class FrameInfo:
+    """What the overlay draws for one frame (None: not known, not drawn)."""
+
+    step: int
+    dt: float = 0.02  #: simulated seconds per step
+    speed_kmh: float | None = None
+    distance_m: float | None = None
+    ret: float | None = None
+    action: Sequence[float] | None = None  #: executed action, env units
+    action_names: tuple[str, ...] = ("steer", "throttle", "brake")
+    danger: float | None = None
+    fired: bool = False
+    title: str = ""
+
+
+def _font(size: int) -> Any:
+    from PIL import ImageFont
+
+    try:  # Pillow >= 10.1 ships a scalable default font
+        return ImageFont.load_default(size=size)
+    except TypeError:  # pragma: no cover - older Pillow
+        return ImageFont.load_default()
+
+
+_FONTS: dict[int, Any] = {}
+
+
+def overlay(frame: np.ndarray, info: FrameInfo) -> np.ndarray:
+    """``frame`` (uint8 H x W x 3) with ``info`` drawn on it; a new array."""
+    from PIL import Image, ImageDraw
+
+    img = Image.fromarray(np.ascontiguousarray(frame, dtype=np.uint8))
+    w, h = img.size
+    size = max(10, min(18, h // 32))
+    font = _FONTS.setdefault(size, _font(size))
+    lines = [info.title] if info.title else []
+    lines.append(f"step {info.step}  t {info.step * info.dt:5.1f} s")
+    if info.speed_kmh is not None:
+        lines.append(f"speed {info.speed_kmh:6.1f} km/h")
+    if info.distance_m is not None:
+        lines.append(f"raced {info.distance_m:7.1f} m")
+    if info.ret is not None:
+        lines.append(f"return {info.ret:10.1f}")
+    bars: list[tuple[str, float, float, float, tuple[int, int, int]]] = []
+    if info.action is not None:
+        for name, v in zip(info.action_names, info.action, strict=False):
+            lo = 0.0 if name in ("throttle", "brake") else -1.0
+            colour = {"throttle": (60, 200, 90), "brake": (230, 70, 60)}.get(name, (90, 160, 240))
+            bars.append((name, float(v), lo, 1.0, colour))
+    if info.danger is not None and math.isfinite(info.danger):
+        bars.append(("D", float(info.danger), 0.0, 1.0, (250, 170, 40)))
+    line_h = size + 4
+    bar_w = max(60, w // 6)
+    label_w = int(size * 4.2)
+    panel_w = max(label_w + bar_w + int(size * 3.5), int(size * 10.5))
+    panel_h = line_h * (len(lines) + len(bars)) + 8
+    base = img.convert("RGBA")
+    shade = Image.new("RGBA", base.size, (0, 0, 0, 0))
+    ImageDraw.Draw(shade).rectangle((0, 0, panel_w, panel_h), fill=(*_PANEL_RGB, 190))
+    img = Image.alpha_composite(base, shade).convert("RGB")
+    d = ImageDraw.Draw(img)
+    y = 4
+    for text in lines:
+        d.text((6, y), text, fill=(255, 255, 255), font=font)
+        y += line_h
+    for name, v, lo, hi, colour in bars:
+        d.text((6, y), name, fill=(255, 255, 255), font=font)
+        x0, x1 = 6 + label_w, 6 + label_w + bar_w
+        top, bottom = y + 2, y + size
+        d.rectangle((x0, top, x1, bottom), outline=(200, 200, 200))
+        frac = (min(max(v, lo), hi) - lo) / (hi - lo)
+        zero = x0 + (x1 - x0) * (-lo / (hi - lo))
+        xv = x0 + (x1 - x0) * frac
+        if abs(xv - zero) >= 1:
+            d.rectangle((min(zero, xv), top + 1, max(zero, xv), bottom - 1), fill=colour)
+        d.text((x1 + 4, y), f"{v:+.2f}" if lo < 0 else f"{v:.2f}", fill=(255, 255, 255),
+               font=font)  # fmt: skip
+        y += line_h
+    if info.fired:
+        for i in range(_BORDER):
+            d.rectangle((i, i, w - 1 - i, h - 1 - i), outline=AVOID_RGB)
+        tw = int(d.textlength("AVOID", font=font)) + 12
+        d.rectangle((w - tw - _BORDER - 4, _BORDER + 2, w - _BORDER - 4, _BORDER + line_h + 4),
+                    fill=AVOID_RGB)  # fmt: skip
+        d.text((w - tw - _BORDER + 2, _BORDER + 4), "AVOID", fill=(255, 255, 255), font=font)
+    return np.asarray(img, dtype=np.uint8)
+
+
+class VideoWriter:
+    """Frames to ``path`` (.mp4 at ``fps``; .gif at ``fps / gif_every``, frames scaled to at
+    most ``gif_width`` pixels wide). :meth:`close` renames the finished file into place and
+    returns the number of frames written; :meth:`abort` deletes it."""
+
+    def __init__(self, path: str | Path, fps: float = 50.0, *, gif_every: int = 2,
+                 gif_width: int = 480) -> None:  # fmt: skip
+        self.path = check_video_path(path)
+        self.fps = float(fps)
+        self.kind = self.path.suffix.lower()
+        self.frames = 0
+        self._tmp = self.path.with_name(f".{self.path.stem}.partial{self.path.suffix}")
+        self._gif: list[Any] = []
+        self._gif_every = max(1, int(gif_every))
+        self._gif_width = int(gif_width)
+        self._mp4: Any = None
+        self._size: tuple[int, int] | None = None
+        if self.kind == ".mp4":
+            try:
+                import imageio_ffmpeg  # noqa: F401
+            except ImportError:
+                raise ImportError(f"writing {self.path.name} needs imageio-ffmpeg; "
+                                  f"{_VIDEO_HINT}") from None  # fmt: skip
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+
+    @property
+    def file_fps(self) -> float:
+        """Frames per second of the file (a GIF keeps every ``gif_every``-th frame)."""
+        return self.fps / self._gif_every if self.kind == ".gif" else self.fps
+
+    def add(self, frame: np.ndarray) -> None:
+        """Append one uint8 (H, W, 3) frame (every frame the same size)."""
+        f = np.ascontiguousarray(frame, dtype=np.uint8)
+        if f.ndim != 3 or f.shape[2] != 3:
+            raise ValueError(f"a video frame must be (height, width, 3), not {f.shape}")
+        size = (f.shape[1], f.shape[0])
+        if self._size is None:
+            self._size = size
+        elif size != self._size:
+            raise ValueError(f"frame size {size} differs from the video's {self._size}")
+        if self.kind == ".mp4":
+            if self._mp4 is None:
+                import imageio_ffmpeg
+
+                # yuv420p so that every player (and browsers) plays it; even sizes for it
+                self._mp4 = imageio_ffmpeg.write_frames(
+                    str(self._tmp), size, fps=self.fps, codec="libx264", pix_fmt_out="yuv420p",
+                    macro_block_size=2, quality=7, ffmpeg_log_level="error",
+                )  # fmt: skip
+                self._mp4.send(None)
+            self._mp4.send(f)
+        elif self.frames % self._gif_every == 0:
+            from PIL import Image
+
+            img = Image.fromarray(f)
+            if img.width > self._gif_width:
+                img = img.resize((self._gif_width, round(img.height * self._gif_width / img.width)))
+            self._gif.append(img)
+        self.frames += 1
+
+    def close(self) -> int:
+        """Finish the file and move it into place; the number of frames added (0: no file)."""
+        if self.kind == ".mp4":
+            if self._mp4 is not None:
+                self._mp4.close()
+                self._mp4 = None
+        elif self._gif:
+            ms = round(1000.0 * self._gif_every / self.fps)
+            first, *rest = (im.quantize(colors=256, dither=0) for im in self._gif)
+            first.save(self._tmp, format="GIF", save_all=True, append_images=rest, duration=ms,
+                       loop=0, optimize=False)  # fmt: skip
+            self._gif = []
+        if self.frames and self._tmp.exists():
+            os.replace(self._tmp, self.path)
+        return self.frames
+
+    def abort(self) -> None:
+        """Stop and delete the partial file (nothing under :attr:`path` is touched)."""
+        if self._mp4 is not None:
+            with contextlib.suppress(Exception):  # ffmpeg may already be gone
+                self._mp4.close()
+            self._mp4 = None
+        self._gif = []
+        self._tmp.unlink(missing_ok=True)
+
+    def __enter__(self) -> VideoWriter:
+        return self
+
+    def __exit__(self, exc_type: Any, *_: Any) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+def read_video(path: str | Path) -> list[np.ndarray]:
+    """Every frame of an MP4 or GIF written by :class:`VideoWriter`, uint8 (H, W, 3)."""
+    p = Path(path)
+    if p.suffix.lower() == ".gif":
+        from PIL import Image, ImageSequence
+
+        with Image.open(p) as im:
+            frames = ImageSequence.Iterator(im)
+            return [np.asarray(f.convert("RGB"), dtype=np.uint8) for f in frames]
+    import imageio_ffmpeg
+
+    reader = imageio_ffmpeg.read_frames(str(p))
+    meta = next(reader)
+    w, h = meta["size"]
+    return [np.frombuffer(b, np.uint8).reshape(h, w, 3).copy() for b in reader]
+
+
+class EpisodeRecorder:
+    """Renders ``env`` after its reset and every step, draws the overlay, and writes each frame
+    to ``writers``; the observer of :func:`sorl.trainer.evaluate` and ``sorl torcs drive``.
+
+    ``danger`` (obs, action) -> D gives the overlay's D where the gate did not report one (an
+    ungated evaluation of a survival agent). ``clip`` = (from, to) metres raced keeps only the
+    frames in that stretch (where the env reports a distance).
+    """
+
+    def __init__(
+        self,
+        env: Any,
+        writers: Sequence[VideoWriter],
+        *,
+        title: str = "",
+        danger: Callable[[np.ndarray, np.ndarray], float] | None = None,
+        clip: tuple[float, float] | None = None,
+        action_names: tuple[str, ...] = ("steer", "throttle", "brake"),
+    ) -> None:
+        self.env = env
+        self.writers = list(writers)
+        self.title = title
+        self.danger = danger
+        self.clip = clip
+        self.action_names = action_names
+        self.episode = 0
+        self._step = 0
+        self._ret = 0.0
+        self.fired = 0  #: frames marked AVOID
+
+    def _title(self) -> str:
+        ep = f"episode {self.episode + 1}"
+        return f"{self.title}  {ep}" if self.title else ep
+
+    def _write(self, info: FrameInfo) -> None:
+        if self.clip is not None and info.distance_m is not None:
+            lo, hi = self.clip
+            if not lo <= info.distance_m <= hi:
+                return
+        frame = self.env.render()
+        if frame is None:
+            raise RuntimeError("env.render() returned None: make the env with "
+                               "render_mode='rgb_array'")  # fmt: skip
+        out = overlay(np.asarray(frame), info)
+        for w in self.writers:
+            w.add(out)
+        self.fired += info.fired
+
+    def reset(self, episode: int, obs: np.ndarray, info: dict[str, Any]) -> None:
+        """After ``env.reset``: the race's first frame."""
+        self.episode, self._step, self._ret = episode, 0, 0.0
+        s = info.get("sensors") or {}
+        self._write(FrameInfo(0, speed_kmh=_get(s, "speedX"), distance_m=_get(s, "distRaced"),
+                              ret=0.0, title=self._title()))  # fmt: skip
+
+    def step(
+        self, obs: np.ndarray, action: np.ndarray, reward: float, info: dict[str, Any],
+        gate: dict[str, Any],
+    ) -> None:  # fmt: skip
+        """After ``env.step(action)`` from ``obs``; ``gate`` has the gate's ``danger`` and
+        ``fired`` where the action went through it."""
+        self._step += 1
+        self._ret += float(reward)
+        d = gate.get("danger")
+        if d is None and self.danger is not None:
+            d = float(self.danger(obs, action))
+        s = info.get("sensors") or {}
+        a = np.asarray(action, np.float64).reshape(-1)
+        names = self.action_names
+        if len(names) != a.size:
+            names = tuple(f"a{i}" for i in range(a.size))
+        self._write(FrameInfo(
+            self._step, speed_kmh=_get(s, "speedX"),
+            distance_m=_get(s, "distRaced", info.get("distance")), ret=self._ret,
+            action=tuple(a), action_names=names,
+            danger=d, fired=bool(gate.get("fired", False)), title=self._title(),
+        ))  # fmt: skip
+
+
+    def close(self) -> list[dict[str, Any]]:
+        """Finish every file; per file its ``path``, ``frames``, ``fps`` and ``avoid`` (the
+        frames marked AVOID)."""
+        return [{"path": str(w.path), "frames": w.close(), "fps": w.file_fps,
+                 "avoid": self.fired} for w in self.writers]  # fmt: skip
+
+    def abort(self) -> None:
+        """Delete every partial file."""
+        for w in self.writers:
+            w.abort()
+
+
+def recorder_for(
+    env: Any,
+    paths: Sequence[str | Path],
+    agent: Any = None,
+    *,
+    title: str = "",
+    clip: tuple[float, float] | None = None,
+) -> EpisodeRecorder:
+    """An :class:`EpisodeRecorder` writing ``paths`` at ``env``'s ``render_fps``; with a
+    survival ``agent``, D of each executed pair is drawn where the gate reports none."""
+    fps = float((getattr(env, "metadata", None) or {}).get("render_fps") or 30)
+    danger = None
+    if agent is not None and getattr(agent, "survival", False):
+
+        def danger(obs: np.ndarray, act: np.ndarray) -> float:
+            return float(np.asarray(agent.danger_of(obs, act)).reshape(-1)[0])
+
+    writers = [VideoWriter(p, fps) for p in paths]
+    return EpisodeRecorder(env, writers, title=title, danger=danger, clip=clip)
+
+
+def _get(s: dict[str, Any], key: str, default: Any = None) -> float | None:
+    v = s.get(key, default)
+    return None if v is None else float(v)
