@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -10,6 +13,23 @@ import sorl
 from sorl.runlog import read_jsonl
 
 from .conftest import SMALL
+
+
+def check_tensorboard(rd):
+    """The run's scalars, the gate's among them, as TensorBoard itself reads them; and
+    ``tensorboard --logdir`` as the README prints it (its --inspect mode: no server)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(rd / "tb"))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    assert {"train/return", "train/terminated", "train/gate_activations", "train/mean_danger",
+            "eval/return", "eval/return_gated", "eval/gate_activations"} <= tags, tags  # fmt: skip
+    assert len(acc.Scalars("train/gate_activations")) == 12
+    exe = Path(sys.executable).parent / "tensorboard"
+    out = subprocess.run([str(exe), "--inspect", "--logdir", str(rd)], capture_output=True,
+                         text=True, timeout=120, check=True).stdout  # fmt: skip
+    assert "train/gate_activations" in out and "eval/return_gated" in out, out
 
 
 def test_train_act_save_load_roundtrip(tmp_path, pendulum):
@@ -35,6 +55,7 @@ def test_train_act_save_load_roundtrip(tmp_path, pendulum):
     ):
         assert (rd / name).exists(), name
     assert list((rd / "tb").iterdir()), "tensorboard events written"
+    check_tensorboard(rd)
     eps = read_jsonl(rd / "episodes.jsonl")
     assert [e["episode"] for e in eps] == list(range(12))
     for key in (

@@ -312,6 +312,7 @@ def run(
             for k in (
                 "return",
                 "length",
+                "terminated",
                 "gate_activations",
                 "mean_danger",
                 "danger_loss",
@@ -571,8 +572,10 @@ def _eval(
         rows.append(rec)
     scalars.add("eval/return", ev["return"], prog.step)
     scalars.add("eval/survived", ev["survived"], prog.step)
+    scalars.add("eval/distance", rec.get("eval_distance"), prog.step)
     if agent.survival:
         scalars.add("eval/return_gated", rec["eval_return_gated"], prog.step)
+        scalars.add("eval/gate_activations", rec["eval_gate_activations"], prog.step)
     if cfg.stop_after_evals:
         ok = ev["return"] >= cfg.stop_return and ev["survived"] >= 1.0 and not failures
         prog.good_evals = prog.good_evals + 1 if ok else 0
