@@ -32,6 +32,8 @@ __all__ = [
     "overlay",
     "read_video",
     "recorder_for",
+    "replay",
+    "side_by_side",
 ]
 
 FORMATS = (".mp4", ".gif")
@@ -210,13 +212,26 @@ class VideoWriter:
                 self._mp4 = None
         elif self._gif:
             ms = round(1000.0 * self._gif_every / self.fps)
-            first, *rest = (im.quantize(colors=256, dither=0) for im in self._gif)
+            first, *rest = (im.quantize(palette=self._palette(), dither=0) for im in self._gif)
+            # one palette for every frame lets the encoder store only what changed: ~10x
+            # smaller than a palette per frame
             first.save(self._tmp, format="GIF", save_all=True, append_images=rest, duration=ms,
-                       loop=0, optimize=False)  # fmt: skip
+                       loop=0, optimize=True)  # fmt: skip
             self._gif = []
         if self.frames and self._tmp.exists():
             os.replace(self._tmp, self.path)
         return self.frames
+
+    def _palette(self) -> Any:
+        """A 256-colour palette of up to 8 frames spread over the clip (and the AVOID red)."""
+        from PIL import Image
+
+        picks = self._gif[:: max(1, len(self._gif) // 8)][:8]
+        w, h = picks[0].size
+        sheet = Image.new("RGB", (w, h * len(picks) + 4), AVOID_RGB)
+        for i, im in enumerate(picks):
+            sheet.paste(im, (0, 4 + i * h))
+        return sheet.quantize(colors=256, dither=0)
 
     def abort(self) -> None:
         """Stop and delete the partial file (nothing under :attr:`path` is touched)."""
@@ -369,3 +384,82 @@ def recorder_for(
 def _get(s: dict[str, Any], key: str, default: Any = None) -> float | None:
     v = s.get(key, default)
     return None if v is None else float(v)
+
+
+def replay(
+    trace: dict[str, np.ndarray],
+    env_kwargs: dict[str, Any],
+    *,
+    steps: tuple[int, int] | None = None,
+    title: str = "",
+    size: tuple[int, int] = (640, 480),
+    camera: str = "behind",
+    every: int = 1,
+) -> tuple[list[np.ndarray], dict[str, Any]]:
+    """Drive a traced TORCS episode again in a window, from its executed actions
+    (``trace["action"]``, as :class:`sorl.trainer` saves ``traces/*.npz``), and return the
+    overlaid frames of steps ``steps`` = (first, last) (None: all; every ``every``-th) with
+    ``{"steps", "matched", "max_speed_diff"}``: whether the replay's speed equalled the trace's
+    at every step driven (TORCS is deterministic: on the lineage's setting it does, bit for
+    bit; docs/torcs.md). D and the gate's firings are the trace's."""
+    from sorl.envs.torcs.env import TorcsLaneKeepingEnv
+
+    actions = np.asarray(trace["action"], np.float32)
+    n = len(actions)
+    lo, hi = (0, n) if steps is None else (max(0, int(steps[0])), min(n, int(steps[1])))
+    kw = {k: v for k, v in env_kwargs.items() if k != "max_episode_steps"}
+    env = TorcsLaneKeepingEnv(max_episode_steps=None, render_mode="rgb_array", render_size=size,
+                              camera=camera, **kw)  # fmt: skip
+    speed = np.asarray(trace.get("speed", np.full(n, np.nan)), np.float64)
+    danger = np.asarray(trace.get("danger", np.full(n, np.nan)), np.float64)
+    fired = np.asarray(trace.get("fired", np.zeros(n)), np.float64)
+    frames: list[np.ndarray] = []
+    worst, ret, k = 0.0, 0.0, 0
+    try:
+        env.reset()
+        for k in range(hi):
+            _, r, term, trunc, info = env.step(actions[k])
+            ret += float(r)
+            s = info.get("sensors") or {}
+            if math.isfinite(speed[k]):
+                worst = max(worst, abs(float(s.get("speedX", math.nan)) - speed[k]))
+            if k + 1 >= lo and (k + 1 - lo) % every == 0:
+                d = float(danger[k])
+                frames.append(overlay(env.render(), FrameInfo(
+                    k + 1, speed_kmh=_get(s, "speedX"), distance_m=_get(s, "distRaced"),
+                    ret=ret, action=tuple(float(v) for v in actions[k]),
+                    danger=d if math.isfinite(d) else None, fired=bool(fired[k]), title=title,
+                )))  # fmt: skip
+            if term or trunc:
+                break
+    finally:
+        env.close()
+    matched = not math.isnan(worst) and worst == 0.0
+    return frames, {"steps": (lo, k + 1), "matched": matched, "max_speed_diff": worst}
+
+
+def side_by_side(clips: Sequence[Sequence[np.ndarray]], width: int = 320) -> list[np.ndarray]:
+    """Frames of ``clips`` next to each other, each scaled to ``width`` pixels wide; a clip that
+    ends first holds its last frame, darkened."""
+    from PIL import Image
+
+    def scale(f: np.ndarray) -> np.ndarray:
+        img = Image.fromarray(np.ascontiguousarray(f, dtype=np.uint8))
+        return np.asarray(img.resize((width, round(img.height * width / img.width))), np.uint8)
+
+    small = [[scale(f) for f in c] for c in clips if len(c)]
+    if not small:
+        return []
+    h = max(c[0].shape[0] for c in small)
+    out = []
+    for i in range(max(len(c) for c in small)):
+        row = []
+        for c in small:
+            f = c[min(i, len(c) - 1)]
+            if i >= len(c):
+                f = (f * 0.45).astype(np.uint8)
+            if f.shape[0] < h:
+                f = np.vstack([f, np.zeros((h - f.shape[0], width, 3), np.uint8)])
+            row.append(f)
+        out.append(np.hstack(row))
+    return out

@@ -143,11 +143,15 @@ def report_main(argv: list[str]) -> int:
                 description="Write RESULTS_DIR/report.md and figures (docs/metrics.md).")
     p.add_argument("results", help="a results directory written by sorl reproduce")
     p.add_argument("--reps", type=int, default=None, help="bootstrap replications")
+    p.add_argument("--gifs", action="store_true",
+                   help="also drive each variant's best evaluation again in a TORCS window "
+                        "(Xvfb) for a GIF of the decisive part of the track (a minute or two "
+                        "per variant)")  # fmt: skip
     ns = p.parse_args(argv)
     from sorl.experiments.report import write_report
 
     try:
-        path = write_report(Path(ns.results), reps=ns.reps)
+        path = write_report(Path(ns.results), reps=ns.reps, gifs=ns.gifs)
     except SorlError as e:
         return _fail("sorl report", e)
     print(path)

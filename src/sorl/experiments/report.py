@@ -13,8 +13,10 @@ import datetime as dt
 from pathlib import Path
 from typing import Any
 
+from sorl.errors import SorlError
 from sorl.experiments import stats
 from sorl.experiments.claims import claim_verdicts
+from sorl.experiments.clips import clip_lines, write_gifs
 from sorl.experiments.facts import git_commit, machine
 from sorl.experiments.figures import (
     CORNER_RADIUS_M,
@@ -28,6 +30,7 @@ from sorl.experiments.figures import (
     track_geometry,
 )
 from sorl.experiments.loading import FROZEN_K, VariantData, load_results
+from sorl.experiments.manifest import ResultsError
 from sorl.experiments.tables import (
     fmt,
     generalisation_rows,
@@ -96,9 +99,23 @@ def explain_lines(gname: str, vs: dict[str, VariantData], track: str | None,
     return lines
 
 
-def write_report(results: Path, reps: int | None = None) -> Path:
+def _gifs(gname: str, vs: dict[str, VariantData], track: str | None, figs: Path,
+          paired: bool) -> None:  # fmt: skip
+    """:func:`.clips.write_gifs`, its failures as one ResultsError naming the fix."""
+    from sorl.envs.torcs.render import RenderError
+
+    try:
+        write_gifs(gname, vs, track, figs, paired)
+    except (RenderError, SorlError, ImportError) as e:
+        raise ResultsError(f"--gifs drives TORCS in a window: {e}") from None
+
+
+def write_report(results: Path, reps: int | None = None, gifs: bool = False) -> Path:
     """Write ``RESULTS/report.md`` and ``RESULTS/figures/*.png`` (with ``RESULTS/FINDINGS.md``,
-    when there is one, under the claims); returns the report's path."""
+    when there is one, under the claims); returns the report's path. ``gifs``: drive each
+    variant's best evaluation again in a TORCS window for the GIFs (:mod:`.clips`; needs
+    TORCS and scripts/install-render.sh); without it, GIFs made before are embedded while they
+    still show the best evaluations."""
     m, grids = load_results(results)
     reps = reps or (2000 if m.get("preset") == "quick" else stats.REPS)
     figs = results / "figures"
@@ -176,6 +193,9 @@ def write_report(results: Path, reps: int | None = None) -> Path:
             if fig is not None:
                 lines += [f"![{fig.stem}](figures/{fig.name})", ""]
         lines += explain_lines(gname, vs, grid_track(results, g), figs)
+        if gifs:
+            _gifs(gname, vs, grid_track(results, g), figs, g.get("pairing") == "seed")
+        lines += clip_lines(gname, vs, figs)
     track = None
     for g in m["grids"].values():
         if track := grid_track(results, g):
