@@ -95,7 +95,8 @@ def test_a_paired_grid_gets_one_side_by_side_gif(tmp_path, render_tools, capsys)
     left, right = frames[-1][:, :320].astype(int), frames[-1][:, 320:].astype(int)
     assert left.std() > 20 and right.std() > 20, "a blank half"
     assert np.abs(left - right).max() > 100, "the two halves are the same clip"
-    assert "![ddpg, so-ddpg-c](figures/lineage-env-best-evals.gif)" in (res / "report.md").read_text()
+    report = (res / "report.md").read_text()
+    assert "![ddpg, so-ddpg-c](figures/lineage-env-best-evals.gif)" in report
 
 
 def test_gifs_without_a_window_fail_in_one_line(tmp_path, monkeypatch, capsys):
