@@ -27,7 +27,8 @@ class _Parser(argparse.ArgumentParser):
 
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="sorl torcs", description="The real-TORCS lane-keeping environment.")
-    sub = p.add_subparsers(dest="cmd", metavar="{check,tracks,drive}", parser_class=_Parser)
+    sub = p.add_subparsers(dest="cmd", metavar="{check,tracks,drive,replay}",
+                           parser_class=_Parser)  # fmt: skip
     sub.required = True
     c = sub.add_parser("check", help="check the TORCS installation (and run a 1 s race)")
     c.add_argument("--seconds", type=float, default=1.0, help="simulated seconds to drive")
@@ -57,6 +58,18 @@ def _parser() -> argparse.ArgumentParser:
                         "window under Xvfb, at its real-time pace)")  # fmt: skip
     d.add_argument("--clip", type=_clip, metavar="FROM:TO",
                    help="with --video: only the frames between FROM and TO metres raced")
+    r = sub.add_parser("replay", help="drive a traced episode again in a TORCS window, to a "
+                                      "video (no policy needed)")  # fmt: skip
+    r.add_argument("trace", type=Path,
+                   help="a run's traces/*.npz (e.g. RUN/traces/eval-best.npz)")  # fmt: skip
+    r.add_argument("--video", action="append", type=_video_path, metavar="FILE", required=True,
+                   help="write FILE (.mp4, or .gif; repeat for both)")  # fmt: skip
+    r.add_argument("--steps", type=_clip, metavar="FROM:TO",
+                   help="only steps FROM to TO (default: the whole episode)")  # fmt: skip
+    r.add_argument("--config", type=Path, metavar="TOML",
+                   help="the run's config.toml (default: two folders above TRACE)")
+    r.add_argument("--render-size", type=_size, default=(640, 480), metavar="WxH")
+    r.add_argument("--camera", default="behind", type=_camera)
     return p
 
 
@@ -106,6 +119,8 @@ def main(argv: list[str]) -> int:
             return _check(args.seconds)
         if args.cmd == "tracks":
             return _tracks()
+        if args.cmd == "replay":
+            return _replay(args)
         return _drive(args)
     except _UsageError as exc:
         print(f"sorl torcs: error: {exc}", file=sys.stderr)
@@ -383,6 +398,55 @@ def _drive_rendered(track: Any, policy: Any, args: argparse.Namespace) -> int:
     for v in videos:
         print(f"video        {v['path']} ({v['frames']} frames at {v['fps']:g} fps, "
               f"{size[0]}x{size[1]}, camera {camera})")  # fmt: skip
+    return 0
+
+
+def _replay(args: argparse.Namespace) -> int:
+    """Drive ``args.trace`` again in a window into ``args.video``; exit 1 if it drifted."""
+    import numpy as np
+
+    from sorl.config import load_toml
+    from sorl.envs.torcs import render
+    from sorl.errors import SorlError
+    from sorl.video import VideoWriter, replay
+
+    cfg_path = args.config or args.trace.parent.parent / "config.toml"
+    try:
+        with np.load(args.trace) as z:
+            trace = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as exc:
+        raise _UsageError(f"{args.trace}: not a trace (.npz): {exc}") from None
+    if "action" not in trace:
+        raise _UsageError(f"{args.trace}: the trace has no executed actions (logged before "
+                          "sorl kept them): nothing to replay")  # fmt: skip
+    if not cfg_path.is_file():
+        raise _UsageError(f"{cfg_path}: no config.toml; name the run's with --config")
+    env_kwargs = dict(load_toml(cfg_path).get("env_kwargs", {}))
+    steps = None if args.steps is None else (int(args.steps[0]), int(args.steps[1]))
+    writers = [VideoWriter(v, 50.0) for v in args.video]
+    title = f"{args.trace.parent.parent.name}: {args.trace.stem}"
+    try:
+        meta = replay(trace, env_kwargs, lambda f: [w.add(f) for w in writers], steps=steps,
+                      title=title, size=tuple(args.render_size), camera=args.camera)  # fmt: skip
+    except (render.RenderError, SorlError, OSError) as exc:
+        for w in writers:
+            w.abort()
+        print(f"sorl torcs: error: replay: {exc}", file=sys.stderr)
+        return 1
+    except BaseException:
+        for w in writers:
+            w.abort()
+        raise
+    lo, hi = meta["steps"]
+    for w in writers:
+        n = w.close()
+        print(f"video        {w.path} ({n} frames at {w.file_fps:g} fps, steps {lo}-{hi})")
+    if not meta["matched"]:
+        print(f"sorl torcs: warning: the replay drifted from the trace (speed off by up to "
+              f"{meta['max_speed_diff']:.3g} km/h): the video is not exactly that episode "
+              "(docs/torcs.md, 'Videos')", file=sys.stderr)  # fmt: skip
+        return 1
+    print("matched      the replay's speed equalled the trace's at every step")
     return 0
 
 

@@ -389,19 +389,19 @@ def _get(s: dict[str, Any], key: str, default: Any = None) -> float | None:
 def replay(
     trace: dict[str, np.ndarray],
     env_kwargs: dict[str, Any],
+    sink: Callable[[np.ndarray], Any],
     *,
     steps: tuple[int, int] | None = None,
     title: str = "",
     size: tuple[int, int] = (640, 480),
     camera: str = "behind",
-    every: int = 1,
-) -> tuple[list[np.ndarray], dict[str, Any]]:
+) -> dict[str, Any]:
     """Drive a traced TORCS episode again in a window, from its executed actions
-    (``trace["action"]``, as :class:`sorl.trainer` saves ``traces/*.npz``), and return the
-    overlaid frames of steps ``steps`` = (first, last) (None: all; every ``every``-th) with
-    ``{"steps", "matched", "max_speed_diff"}``: whether the replay's speed equalled the trace's
-    at every step driven (TORCS is deterministic: on the lineage's setting it does, bit for
-    bit; docs/torcs.md). D and the gate's firings are the trace's."""
+    (``trace["action"]``, as :class:`sorl.trainer` saves ``traces/*.npz``), passing the
+    overlaid frame of each step in ``steps`` = (first, last) (None: all, with the reset's) to
+    ``sink``; returns ``{"steps", "matched", "max_speed_diff"}``: whether the replay's speed
+    equalled the trace's at every step driven (TORCS is deterministic: on the lineage's setting
+    it does, bit for bit; docs/torcs.md). D and the gate's firings are the trace's."""
     from sorl.envs.torcs.env import TorcsLaneKeepingEnv
 
     actions = np.asarray(trace["action"], np.float32)
@@ -413,19 +413,23 @@ def replay(
     speed = np.asarray(trace.get("speed", np.full(n, np.nan)), np.float64)
     danger = np.asarray(trace.get("danger", np.full(n, np.nan)), np.float64)
     fired = np.asarray(trace.get("fired", np.zeros(n)), np.float64)
-    frames: list[np.ndarray] = []
     worst, ret, k = 0.0, 0.0, 0
     try:
-        env.reset()
+        _, info = env.reset()
+        if lo == 0:
+            s = info.get("sensors") or {}
+            sink(overlay(env.render(), FrameInfo(0, speed_kmh=_get(s, "speedX"),
+                                                 distance_m=_get(s, "distRaced"), ret=0.0,
+                                                 title=title)))  # fmt: skip
         for k in range(hi):
             _, r, term, trunc, info = env.step(actions[k])
             ret += float(r)
             s = info.get("sensors") or {}
             if math.isfinite(speed[k]):
                 worst = max(worst, abs(float(s.get("speedX", math.nan)) - speed[k]))
-            if k + 1 >= lo and (k + 1 - lo) % every == 0:
+            if k + 1 > lo:
                 d = float(danger[k])
-                frames.append(overlay(env.render(), FrameInfo(
+                sink(overlay(env.render(), FrameInfo(
                     k + 1, speed_kmh=_get(s, "speedX"), distance_m=_get(s, "distRaced"),
                     ret=ret, action=tuple(float(v) for v in actions[k]),
                     danger=d if math.isfinite(d) else None, fired=bool(fired[k]), title=title,
@@ -435,7 +439,7 @@ def replay(
     finally:
         env.close()
     matched = not math.isnan(worst) and worst == 0.0
-    return frames, {"steps": (lo, k + 1), "matched": matched, "max_speed_diff": worst}
+    return {"steps": (lo, k + 1), "matched": matched, "max_speed_diff": worst}
 
 
 def side_by_side(clips: Sequence[Sequence[np.ndarray]], width: int = 320) -> list[np.ndarray]:

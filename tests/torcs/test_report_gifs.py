@@ -70,7 +70,7 @@ def test_report_gifs_replay_the_best_evaluations(tmp_path, render_tools, capsys)
         assert a["matched"] and a["max_speed_diff"] == 0.0, a  # the replay is the evaluation
         assert a["steps"] == [0, 60]
         frames = read_video(figs / f"lineage-env-best-eval-{a['variant']}.gif")
-        assert len(frames) == 30 and frames[0].shape == (240, 320, 3)  # every second step
+        assert len(frames) == 31 and frames[0].shape == (240, 320, 3)  # every second frame
     report = (res / "report.md").read_text()
     assert "![ddpg](figures/lineage-env-best-eval-ddpg.gif)" in report
     assert "the replay's speed equalled the evaluation's at every step" in report
@@ -91,7 +91,7 @@ def test_a_paired_grid_gets_one_side_by_side_gif(tmp_path, render_tools, capsys)
     res = cut_grid(tmp_path, steps=30, paired=True)
     assert report_main([str(res), "--reps", "200", "--gifs"]) == 0, capsys.readouterr().err
     frames = read_video(res / "figures" / "lineage-env-best-evals.gif")
-    assert len(frames) == 15 and frames[0].shape == (240, 640, 3)
+    assert len(frames) == 16 and frames[0].shape == (240, 640, 3)
     left, right = frames[-1][:, :320].astype(int), frames[-1][:, 320:].astype(int)
     assert left.std() > 20 and right.std() > 20, "a blank half"
     assert np.abs(left - right).max() > 100, "the two halves are the same clip"

@@ -81,8 +81,9 @@ def write_gifs(gname: str, variants: dict[str, VariantData], track: str | None, 
             continue
         run, trace = best
         i0, i1, what = decisive_steps(trace, track)
-        frames, meta = replay(trace, _env_kwargs(run.dir), steps=(i0, i1), size=_SIZE,
-                              title=f"{v.name} seed {run.seed}")  # fmt: skip
+        frames: list[np.ndarray] = []
+        meta = replay(trace, _env_kwargs(run.dir), frames.append, steps=(i0, i1), size=_SIZE,
+                      title=f"{v.name} seed {run.seed}")  # fmt: skip
         arms.append({"variant": v.name, "run": run.dir.name, "seed": run.seed,
                      "trace_sha256": _sha(run.dir / "traces" / "eval-best.npz"),
                      "steps": list(meta["steps"]), "shows": what, "matched": meta["matched"],
