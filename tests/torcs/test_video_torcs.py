@@ -128,3 +128,40 @@ def test_evaluate_records_the_gated_evaluation(tmp_path, render_tools, capsys):
     assert 0 < v["avoid"] == ev["gate_activations"] < len(frames)
     assert sum(red_border(f) for f in frames) == v["avoid"]
     assert not our_processes()
+
+
+def test_replay_drives_a_trace_again_to_a_video(tmp_path, render_tools, capsys):
+    import io
+    import shutil
+    from pathlib import Path
+
+    src = (Path(__file__).resolve().parents[2] / "docs" / "results" / "lineage-env-small"
+           / "runs" / "ddpg-paper-a-s2-af54f59d")  # fmt: skip
+    run = tmp_path / "run"
+    (run / "traces").mkdir(parents=True)
+    shutil.copy(src / "config.toml", run / "config.toml")
+    with np.load(src / "traces" / "eval-best.npz") as z:
+        t = {k: z[k][:40] for k in z.files}
+
+    def save(trace: dict[str, np.ndarray], name: str) -> Path:
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **trace)
+        (run / "traces" / name).write_bytes(buf.getvalue())
+        return run / "traces" / name
+
+    mp4 = tmp_path / "replay.mp4"
+    assert torcs_main(["replay", str(save(t, "a.npz")), "--video", str(mp4),
+                       "--render-size", "320x240"]) == 0  # fmt: skip
+    out = capsys.readouterr().out
+    assert "(41 frames at 50 fps, steps 0-40)" in out and "matched" in out, out
+    frames = video.read_video(mp4)
+    assert len(frames) == 41 and all(has_panel(f) for f in frames[::10])
+    # a trace that is not what this TORCS drives: the video is written, the drift reported
+    drifted = {**t, "speed": t["speed"] + 0.5}
+    assert torcs_main(["replay", str(save(drifted, "b.npz")), "--video", str(mp4),
+                       "--render-size", "320x240"]) == 1  # fmt: skip
+    assert "drifted" in capsys.readouterr().err
+    no_actions = {k: v for k, v in t.items() if k != "action"}
+    assert torcs_main(["replay", str(save(no_actions, "c.npz")), "--video", str(mp4)]) == 2
+    assert "no executed actions" in capsys.readouterr().err
+    assert not our_processes()
