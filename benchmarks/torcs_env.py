@@ -3,6 +3,11 @@ proportional controller, and the cost of a reset: the fork server's next race ag
 relaunch (``reset_fork_over_relaunch``).
 
     .venv/bin/python benchmarks/torcs_env.py [--steps N] [--resets N] [--out PATH]
+
+``--baseline-src DIR`` instead compares this checkout's env with another sorl's (DIR: its
+``src``, e.g. of ``git worktree add ../sorl-base COMMIT``): one env's steps/s, each measured in
+a fresh process, the two alternating for ``--rounds`` rounds; prints this / baseline (the
+median round's ratio), e.g. to show that ``render_mode=None`` costs what the env cost before.
 """
 
 from __future__ import annotations
@@ -94,12 +99,66 @@ def resets(count: int) -> tuple[dict[str, float], dict[str, float]]:
     return summary(ms["fork"]), summary(ms["relaunch"])
 
 
+def _single_in(src: str | None, steps: int) -> dict[str, float]:
+    """:func:`single` in a fresh process importing sorl from ``src`` (None: this checkout's)."""
+    import subprocess
+
+    env = dict(os.environ)
+    if src is not None:
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (src, env.get("PYTHONPATH")) if p)
+    out = subprocess.run([sys.executable, __file__, "--single-json", "--steps", str(steps)],
+                         env=env, capture_output=True, text=True, check=True).stdout  # fmt: skip
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def against_baseline(src: str, steps: int, rounds: int, out: Path) -> int:
+    """This checkout's one-env steps/s over ``src``'s, alternating fresh processes."""
+    base = str(Path(src).resolve())
+    load0 = os.getloadavg()[0]
+    rows = []
+    for i in range(rounds):
+        a, b = _single_in(None, steps), _single_in(base, steps)
+        rows.append({"this": a, "baseline": b, "ratio": a["steps_per_s"] / b["steps_per_s"]})
+        print(f"round {i + 1}: this {a['steps_per_s']:.0f} steps/s, baseline "
+              f"{b['steps_per_s']:.0f} steps/s, ratio {rows[-1]['ratio']:.3f}")  # fmt: skip
+    ratios = sorted(r["ratio"] for r in rows)
+    med = statistics.median(ratios)
+    print(f"this / baseline ({base}): {med:.3f} (median of {rounds} rounds; range "
+          f"{ratios[0]:.3f}-{ratios[-1]:.3f}); load average {load0:.2f} before, "
+          f"{os.getloadavg()[0]:.2f} after")  # fmt: skip
+    result = {"baseline_src": base, "steps": steps, "rounds": rows, "ratio_median": med,
+              "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
+                          "loadavg_1min_before": load0,
+                          "loadavg_1min_after": os.getloadavg()[0]}}  # fmt: skip
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"written to {out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=30000)
     ap.add_argument("--resets", type=int, default=40)
-    ap.add_argument("--out", type=Path, default=Path("benchmarks/out/torcs_env.json"))
+    ap.add_argument("--out", type=Path, default=None,
+                    help="JSON (default benchmarks/out/torcs_env.json, or "
+                         "torcs_env_vs_baseline.json with --baseline-src)")  # fmt: skip
+    ap.add_argument("--baseline-src", metavar="DIR", default=None,
+                    help="compare one env's steps/s with the sorl in DIR (its src/)")
+    ap.add_argument("--rounds", type=int, default=3, help="with --baseline-src (default 3)")
+    ap.add_argument("--single-json", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.single_json:
+        import sorl
+
+        print(json.dumps({**single(args.steps), "sorl": str(Path(sorl.__file__).parent)}))
+        return 0
+    if args.baseline_src is not None:
+        if not (Path(args.baseline_src) / "sorl" / "__init__.py").is_file():
+            ap.error(f"--baseline-src {args.baseline_src}: no sorl package there (name its src/)")
+        out = args.out or Path("benchmarks/out/torcs_env_vs_baseline.json")
+        return against_baseline(args.baseline_src, args.steps, args.rounds, out)
+    args.out = args.out or Path("benchmarks/out/torcs_env.json")
     load0 = os.getloadavg()[0]
     one, two, piped = single(args.steps), vector(args.steps), vector(args.steps, mode="pipelined")
     fork, relaunch = resets(args.resets)
