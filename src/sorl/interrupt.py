@@ -19,6 +19,12 @@ EXIT_TERMINATED = 128 + signal.SIGTERM
 _terminated = False
 _depth = 0  # atomic blocks open
 _pending = False  # a stop came inside one
+_stopping = False  # a stop has been raised or is pending: a forwarded one is then a duplicate
+
+#: The signal a driver (``sorl reproduce``) sends its workers to stop them: a worker that is
+#: already stopping (its own Ctrl-C from the terminal) ignores it, where a second SIGINT or
+#: SIGTERM would cut its checkpoint short.
+STOP_SIGNAL = signal.SIGUSR1
 
 
 def terminated() -> bool:
@@ -63,7 +69,8 @@ def atomic() -> Iterator[None]:
 
 
 def _stop() -> None:
-    global _pending
+    global _pending, _stopping
+    _stopping = True
     if _depth and not _pending:
         _pending = True
         return
@@ -85,15 +92,34 @@ def _interrupt(signum: int, frame: FrameType | None) -> None:
     _stop()
 
 
-def sigterm_as_interrupt() -> None:
+def _forwarded(signum: int, frame: FrameType | None) -> None:
+    if not _stopping:
+        _stop()
+
+
+def sigterm_as_interrupt(*, sigint_even_if_ignored: bool = False,
+                         forwarded: bool = False) -> None:  # fmt: skip
     """Raise KeyboardInterrupt on the first SIGTERM, in this process's main thread (a no-op in
     other threads, and where SIGTERM is ignored on purpose); Ctrl-C's own handler, where it is
-    Python's default, is replaced by one that waits for the end of an :func:`atomic` block."""
-    global _terminated, _pending
+    Python's default, is replaced by one that waits for the end of an :func:`atomic` block.
+
+    ``sigint_even_if_ignored``: also where SIGINT came in ignored, as a shell starts a
+    background job (``cmd &``): ``kill -INT`` then stops this process too (a terminal's Ctrl-C
+    reaches only the foreground job). ``forwarded`` (a grid's worker): :data:`STOP_SIGNAL`
+    stops it as well, and a SIGINT or STOP_SIGNAL while it is stopping already is ignored."""
+    global _terminated, _pending, _stopping
     if threading.current_thread() is not threading.main_thread():
         return
-    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
-        signal.signal(signal.SIGINT, _interrupt)
+    current = signal.getsignal(signal.SIGINT)
+    if current is signal.default_int_handler or (
+        sigint_even_if_ignored and current is signal.SIG_IGN
+    ):
+        # a worker gets a terminal's Ctrl-C and its driver's forwarded stop, in either order:
+        # whichever comes second must not cut the checkpoint short
+        signal.signal(signal.SIGINT, _forwarded if forwarded else _interrupt)
+    if forwarded:
+        signal.signal(STOP_SIGNAL, _forwarded)
+    _stopping = False
     if signal.getsignal(signal.SIGTERM) is signal.SIG_IGN:
         return
     _terminated = _pending = False

@@ -10,6 +10,7 @@ import multiprocessing as mp
 import os
 import signal
 import socket
+import time
 from typing import Any
 
 from sorl.errors import SorlError
@@ -34,8 +35,10 @@ class Backend:
     def close(self, cancel: bool = False) -> None:
         pass
 
-    def terminate_workers(self) -> None:
-        """Send SIGTERM to the processes training runs (each then checkpoints and stops)."""
+    def stop_workers(self, wait_s: float) -> list[int]:
+        """Stop the processes training runs (each checkpoints and exits), waiting up to
+        ``wait_s`` seconds for them; the pids of those killed after it (none: all stopped)."""
+        return []
 
 
 class Broken(Exception):
@@ -79,12 +82,25 @@ class LocalBackend(Backend):
     def close(self, cancel: bool = False) -> None:
         self._pool.shutdown(wait=True, cancel_futures=cancel)
 
-    def terminate_workers(self) -> None:
-        # the executor keeps its worker processes in a private dict: no public way to signal
-        for proc in list(getattr(self._pool, "_processes", {}).values()):
-            # exited already, or not started (pid None)
-            with contextlib.suppress(ProcessLookupError, TypeError):
-                os.kill(proc.pid, signal.SIGTERM)
+    def stop_workers(self, wait_s: float) -> list[int]:
+        # The executor keeps its worker processes in a private dict: no public way to signal.
+        # Every stop is forwarded, also Ctrl-C's (a worker of a background job, or one sent
+        # kill -INT, never saw it); a worker that got it from the terminal ignores the copy.
+        from sorl.interrupt import STOP_SIGNAL
+
+        procs = [p for p in list(getattr(self._pool, "_processes", {}).values())
+                 if p.pid is not None]  # fmt: skip
+        for proc in procs:
+            with contextlib.suppress(ProcessLookupError):  # exited already
+                os.kill(proc.pid, STOP_SIGNAL)
+        deadline = time.monotonic() + wait_s
+        for proc in procs:
+            proc.join(max(0.0, deadline - time.monotonic()))
+        killed = [p.pid for p in procs if p.is_alive()]
+        for pid in killed:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+        return killed
 
 
 def cpu_slots(workers: int) -> list[list[int] | None]:

@@ -96,7 +96,9 @@ def reproduce_main(argv: list[str]) -> int:
 
             return matmul_rate()
 
-        interrupt.sigterm_as_interrupt()
+        # kill -INT stops a grid started in the background (cmd &) too: its workers are
+        # stopped by the driver, so a stop never leaves one training
+        interrupt.sigterm_as_interrupt(sigint_even_if_ignored=True)
         res = run_grids(grids, Path(ns.results), ns.preset, workers=ns.workers,
                         ray_address=ns.ray, command=command_line(["reproduce", *argv]),
                         progress=not ns.no_progress, rate_fn=rate,

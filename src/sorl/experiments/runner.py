@@ -106,6 +106,10 @@ def unique_runs(grids: list[Grid]) -> list[RunSpec]:
     return sorted(seen.values(), key=lambda r: r.seed)
 
 
+#: How long a stopped grid waits for each worker to checkpoint and exit before killing it.
+STOP_WAIT_S = 180.0
+
+
 def run_grids(
     grids: list[Grid],
     results: Path,
@@ -321,11 +325,15 @@ def run_grids(
                 rates = bud.measure(results, fallback_rate, rates_from)
             view.update()
     except KeyboardInterrupt:
-        # A terminal's Ctrl-C reaches the workers too; a SIGTERM (kill, a scheduler) reached
-        # only this process: pass it on. Either way each worker saves its checkpoint; wait.
-        if interrupt.terminated():
-            backend.terminate_workers()
+        # A terminal's Ctrl-C reaches the workers too; a SIGTERM (kill, a scheduler) or a kill
+        # -INT reached only this process: pass it on. Each worker saves its checkpoint; no
+        # stop is reported while one still trains.
         out.interrupted = True
+        if running:
+            view.log(f"stopping: waiting for {len(running)} run(s) in flight to checkpoint")
+        for pid in backend.stop_workers(STOP_WAIT_S):
+            view.log(f"[red]killed[/] worker {pid}: it did not stop within {STOP_WAIT_S:.0f} s "
+                     "of the stop (its run resumes from its last periodic checkpoint)")
         raise
     finally:
         backend.close(cancel=out.interrupted)  # the workers have saved their checkpoints

@@ -39,8 +39,10 @@ def execute_run(task: dict[str, Any]) -> dict[str, Any]:
     A run directory that already holds a run is resumed (exactly, from its latest checkpoint;
     from scratch if it was killed before the first one).
     """
-    if task.get("sigterm"):  # a local worker: the driver passes SIGTERM on; checkpoint, stop
-        interrupt.sigterm_as_interrupt()
+    if task.get("sigterm"):
+        # a local worker: the driver forwards every stop (STOP_SIGNAL); checkpoint, then stop.
+        # A worker of a background job comes with SIGINT ignored: kill -INT stops it too.
+        interrupt.sigterm_as_interrupt(sigint_even_if_ignored=True, forwarded=True)
     if task.get("cpus") and hasattr(os, "sched_setaffinity"):
         # before JAX starts: XLA sizes its thread pool to the cores this process may use
         os.sched_setaffinity(0, task["cpus"])
