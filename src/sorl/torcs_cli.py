@@ -74,12 +74,9 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _video_path(text: str) -> Path:
-    from sorl.video import check_video_path
+    from sorl.cli import _video_path as video_path  # the same --video as sorl evaluate's
 
-    try:
-        return check_video_path(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
+    return video_path(text)
 
 
 def _clip(text: str) -> tuple[float, float]:
