@@ -67,6 +67,13 @@ def session_pids(sid: int) -> list[int]:
     return out
 
 
+def cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes()[:200].replace(b"\0", b" ").decode()
+    except OSError:
+        return f"{pid} (gone)"
+
+
 def background(cmd: list[str], log: Path) -> tuple[subprocess.Popen, int]:
     """``cmd &`` as a non-interactive shell starts it (SIGINT and SIGQUIT ignored), in a session
     of its own; returns the shell and the job's pid."""
@@ -107,11 +114,15 @@ def stop_once(tmp_path: Path, sig: signal.Signals, tag: str) -> tuple[Path, int,
         sh.wait(timeout=120)
         text = log.read_text()
         rc = int(Path(f"{log}.rc").read_text())
-        # nothing of the grid trains on after the driver said it stopped
-        assert session_pids(sh.pid) == [], session_pids(sh.pid)
+        # nothing of the grid trains on after the driver said it stopped: its episodes stand
+        # still, and the session empties (multiprocessing's resource tracker and a killed
+        # torcs-bin may take a moment to go once the driver is gone)
         (rd,) = [p.parent for p in res.glob("runs/*/episodes.jsonl")]
         n = len(read_jsonl(rd / "episodes.jsonl"))
-        time.sleep(1.0)
+        end = time.monotonic() + 15
+        while (left := session_pids(sh.pid)) and time.monotonic() < end:
+            time.sleep(0.2)
+        assert not left, [cmdline(p) for p in left]
         assert len(read_jsonl(rd / "episodes.jsonl")) == n
         # the checkpoint was written at the stop (periodic ones are off): no episode lost
         assert checkpoint.load(rd)["progress"]["episode"] == n > start
