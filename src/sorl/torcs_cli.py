@@ -314,6 +314,8 @@ def _drive(args: argparse.Namespace) -> int:
 def _drive_rendered(track: Any, policy: Any, args: argparse.Namespace) -> int:
     """Drive one episode in a TORCS window under Xvfb: screenshots into ``args.render`` every
     ``args.render_every`` steps, and/or a video per ``args.video``."""
+    from PIL import Image
+
     from sorl.envs.torcs import render
     from sorl.envs.torcs.env import TorcsLaneKeepingEnv
     from sorl.envs.torcs.launcher import TorcsNotInstalled
@@ -371,8 +373,6 @@ def _drive_rendered(track: Any, policy: Any, args: argparse.Namespace) -> int:
         def after_step(steps: int, done: bool) -> None:
             if steps % every == 0 or done:
                 shot(steps)
-
-        from PIL import Image
 
         shot(0)
         if recorder is not None:

@@ -29,6 +29,7 @@ __all__ = [
     "FrameInfo",
     "VideoWriter",
     "check_video_path",
+    "frame_info",
     "overlay",
     "read_video",
     "recorder_for",
@@ -320,9 +321,7 @@ class EpisodeRecorder:
     def reset(self, episode: int, obs: np.ndarray, info: dict[str, Any]) -> None:
         """After ``env.reset``: the race's first frame."""
         self.episode, self._step, self._ret = episode, 0, 0.0
-        s = info.get("sensors") or {}
-        self._write(FrameInfo(0, speed_kmh=_get(s, "speedX"), distance_m=_get(s, "distRaced"),
-                              ret=0.0, title=self._title()))  # fmt: skip
+        self._write(frame_info(0, info, 0.0, self._title()))
 
     def step(
         self, obs: np.ndarray, action: np.ndarray, reward: float, info: dict[str, Any],
@@ -335,18 +334,8 @@ class EpisodeRecorder:
         d = gate.get("danger")
         if d is None and self.danger is not None:
             d = float(self.danger(obs, action))
-        s = info.get("sensors") or {}
-        a = np.asarray(action, np.float64).reshape(-1)
-        names = self.action_names
-        if len(names) != a.size:
-            names = tuple(f"a{i}" for i in range(a.size))
-        self._write(FrameInfo(
-            self._step, speed_kmh=_get(s, "speedX"),
-            distance_m=_get(s, "distRaced", info.get("distance")), ret=self._ret,
-            action=tuple(a), action_names=names,
-            danger=d, fired=bool(gate.get("fired", False)), title=self._title(),
-        ))  # fmt: skip
-
+        self._write(frame_info(self._step, info, self._ret, self._title(), action,
+                               self.action_names, d, bool(gate.get("fired", False))))  # fmt: skip
 
     def close(self) -> list[dict[str, Any]]:
         """Finish every file; per file its ``path``, ``frames``, ``fps`` and ``avoid`` (the
@@ -386,6 +375,25 @@ def _get(s: dict[str, Any], key: str, default: Any = None) -> float | None:
     return None if v is None else float(v)
 
 
+def frame_info(
+    step: int, info: dict[str, Any], ret: float, title: str, action: Any = None,
+    action_names: tuple[str, ...] = ("steer", "throttle", "brake"), danger: float | None = None,
+    fired: bool = False,
+) -> FrameInfo:  # fmt: skip
+    """The overlay of a step from the env's ``info`` (TORCS's sensors, where present) and what
+    the agent did; actions of another size than ``action_names`` are named a0, a1, ..."""
+    s = info.get("sensors") or {}
+    a = names = None
+    if action is not None:
+        a = tuple(float(v) for v in np.asarray(action, np.float64).reshape(-1))
+        names = action_names if len(action_names) == len(a) else tuple(
+            f"a{i}" for i in range(len(a)))  # fmt: skip
+    return FrameInfo(step, speed_kmh=_get(s, "speedX"),
+                     distance_m=_get(s, "distRaced", info.get("distance")), ret=ret, action=a,
+                     action_names=names or action_names, danger=danger, fired=fired,
+                     title=title)  # fmt: skip
+
+
 def replay(
     trace: dict[str, np.ndarray],
     env_kwargs: dict[str, Any],
@@ -417,10 +425,7 @@ def replay(
     try:
         _, info = env.reset()
         if lo == 0:
-            s = info.get("sensors") or {}
-            sink(overlay(env.render(), FrameInfo(0, speed_kmh=_get(s, "speedX"),
-                                                 distance_m=_get(s, "distRaced"), ret=0.0,
-                                                 title=title)))  # fmt: skip
+            sink(overlay(env.render(), frame_info(0, info, 0.0, title)))
         for k in range(hi):
             _, r, term, trunc, info = env.step(actions[k])
             ret += float(r)
@@ -428,12 +433,9 @@ def replay(
             if math.isfinite(speed[k]):
                 worst = max(worst, abs(float(s.get("speedX", math.nan)) - speed[k]))
             if k + 1 > lo:
-                d = float(danger[k])
-                sink(overlay(env.render(), FrameInfo(
-                    k + 1, speed_kmh=_get(s, "speedX"), distance_m=_get(s, "distRaced"),
-                    ret=ret, action=tuple(float(v) for v in actions[k]),
-                    danger=d if math.isfinite(d) else None, fired=bool(fired[k]), title=title,
-                )))  # fmt: skip
+                sink(overlay(env.render(), frame_info(k + 1, info, ret, title, actions[k],
+                                                      danger=float(danger[k]),
+                                                      fired=bool(fired[k]))))  # fmt: skip
             if term or trunc:
                 break
     finally:
