@@ -1,6 +1,8 @@
 """``PausingPendulum-v0``: InvertedPendulum-v5 (40 steps) whose ``pause_at``-th reset sleeps
 until the Unix time in ``$SORL_TEST_PAUSE_UNTIL`` (when set), so that a time budget runs out
-while a run is in flight, mid-run, whatever the worker's start-up took. Made with
+while a run is in flight, mid-run, whatever the worker's start-up took; or, with
+``$SORL_TEST_PAUSE_FILE`` naming a file that exists, writes ``FILE.at`` (``$SORL_TEST_NODE``:
+which Ray node pauses) and sleeps until the file is gone. Made with
 ``gym.make("tests.experiments.pauseenv:PausingPendulum-v0")``."""
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from typing import Any
 import gymnasium as gym
 
 ENV_VAR = "SORL_TEST_PAUSE_UNTIL"
+FILE_VAR = "SORL_TEST_PAUSE_FILE"
 
 
 class PausingPendulum(gym.Wrapper):
@@ -24,6 +27,12 @@ class PausingPendulum(gym.Wrapper):
         until = float(os.environ.get(ENV_VAR) or 0)
         if self.resets == self.pause_at and until > time.time():
             time.sleep(until - time.time())
+        hold = os.environ.get(FILE_VAR)
+        if self.resets == self.pause_at and hold and os.path.exists(hold):
+            with open(hold + ".at", "w") as f:
+                f.write(os.environ.get("SORL_TEST_NODE", ""))
+            while os.path.exists(hold):
+                time.sleep(0.05)
         return self.env.reset(**kw)
 
 

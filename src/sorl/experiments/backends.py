@@ -10,7 +10,9 @@ import multiprocessing as mp
 import os
 import signal
 import socket
+import tempfile
 import time
+from pathlib import Path
 from typing import Any
 
 from sorl.errors import SorlError
@@ -35,9 +37,15 @@ class Backend:
     def close(self, cancel: bool = False) -> None:
         pass
 
-    def stop_workers(self, wait_s: float) -> list[int]:
-        """Stop the processes training runs (each checkpoints and exits), waiting up to
-        ``wait_s`` seconds for them; the pids of those killed after it (none: all stopped)."""
+    def stop_workers(self, handles: list[Any], wait_s: float) -> list[str]:
+        """Stop the runs of ``handles`` (each checkpoints and exits), waiting up to ``wait_s``
+        seconds for them; what was killed after it, as "worker PID" or "task ID" (none: all
+        stopped)."""
+        return []
+
+    def messages(self) -> list[dict[str, Any]]:
+        """What the runs reported since the last call (Ray: where each attempt runs, files of
+        a node without the results dir); none for local workers, which write the dir."""
         return []
 
 
@@ -60,8 +68,7 @@ class LocalBackend(Backend):
     def submit(self, task: dict[str, Any]) -> Any:
         from sorl.experiments.worker import execute_run
 
-        # this pool's workers take SIGTERM as Ctrl-C (a Ray worker is left to Ray's signals)
-        task = {**task, "sigterm": True}
+        task = {**task, "sigterm": True}  # checkpoint on SIGTERM and on the forwarded stop
         try:
             return self._pool.submit(execute_run, task)
         except cf.process.BrokenProcessPool:
@@ -82,7 +89,7 @@ class LocalBackend(Backend):
     def close(self, cancel: bool = False) -> None:
         self._pool.shutdown(wait=True, cancel_futures=cancel)
 
-    def stop_workers(self, wait_s: float) -> list[int]:
+    def stop_workers(self, handles: list[Any], wait_s: float) -> list[str]:
         # The executor keeps its worker processes in a private dict: no public way to signal.
         # Every stop is forwarded, also Ctrl-C's (a worker of a background job, or one sent
         # kill -INT, never saw it); a worker that got it from the terminal ignores the copy.
@@ -100,7 +107,7 @@ class LocalBackend(Backend):
         for pid in killed:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
-        return killed
+        return [f"worker {pid}" for pid in killed]
 
 
 def cpu_slots(workers: int) -> list[list[int] | None]:
@@ -112,6 +119,33 @@ def cpu_slots(workers: int) -> list[list[int] | None]:
     if workers < 2 or workers > len(cores):
         return [None] * workers
     return [cores[i::workers] for i in range(workers)]
+
+
+_held: list[Any] = []  # the lock file of the core this process claimed: open until it exits
+
+
+def claim_core(lock_dir: Path | None = None) -> int | None:
+    """Lock one of the cores this process may use, for as long as it lives, and pin it there;
+    the core, or None when every one is taken (more runs than cores: nothing is pinned). A
+    Ray task's pinning: the lock files (in ``$TMPDIR/sorl-cores``) are shared by every Ray
+    node on one machine, as the cores are."""
+    import fcntl
+
+    if not hasattr(os, "sched_setaffinity"):
+        return None
+    d = lock_dir or Path(tempfile.gettempdir()) / "sorl-cores"
+    d.mkdir(parents=True, exist_ok=True)
+    for core in sorted(os.sched_getaffinity(0)):
+        f = (d / f"{core}.lock").open("a")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.close()
+            continue
+        _held.append(f)
+        os.sched_setaffinity(0, {core})
+        return core
+    return None
 
 
 def _probe(address: str, timeout: float = 3.0) -> None:
@@ -128,23 +162,70 @@ def _probe(address: str, timeout: float = 3.0) -> None:
                        "start one (ray start --head) or check the address") from None
 
 
-class RayBackend(Backend):
-    """The same runs as Ray tasks (one CPU each) on an existing cluster, or a private local
-    instance for ``local``. Workers must import sorl (same environment)."""
+#: The share of a node's ``torcs`` resource one TORCS run takes: any node that declares the
+#: resource (``ray start --resources='{"torcs": 1}'``) takes TORCS runs, as many as its CPUs.
+TORCS_SHARE = 0.001
 
-    def __init__(self, address: str, workers: int):
+#: How long the driver waits for every node to answer its version check (a busy node starts
+#: a worker process in seconds to a minute).
+PROBE_S = 120.0
+
+
+def needs_torcs(config: dict[str, Any]) -> bool:
+    """Whether a run of ``config`` drives TORCS (and may only go to a node that has it)."""
+    return "Torcs" in str(config.get("env", ""))
+
+
+def node_facts() -> dict[str, Any]:
+    """What the driver checks of a Ray node before its first run: host, sorl's content hash,
+    and whether TORCS is ready there."""
+    import platform
+
+    from sorl.envs.torcs.launcher import problems
+    from sorl.experiments.facts import code_hash
+
+    return {"host": platform.node(), "code": code_hash(), "torcs": not problems()}
+
+
+class Inbox:
+    """A Ray actor on the driver's node: the runs' reports (an attempt's node, a remote run's
+    files) wait there until the grid loop takes them."""
+
+    def __init__(self) -> None:
+        self._msgs: list[dict[str, Any]] = []
+
+    def put(self, msg: dict[str, Any]) -> None:
+        self._msgs.append(msg)
+
+    def take(self) -> list[dict[str, Any]]:
+        msgs, self._msgs = self._msgs, []
+        return msgs
+
+
+class RayBackend(Backend):
+    """The same runs as Ray tasks (one CPU each, pinned to a free core of their node) on an
+    existing cluster, or on a private local instance for ``local``. Every node must run the
+    driver's sorl (checked first); TORCS runs go only to nodes with the ``torcs`` resource.
+    ``workers`` None: the cluster's CPUs."""
+
+    def __init__(self, address: str, workers: int | None, torcs: bool = False):
         try:
             import ray
         except ImportError:
             raise RayError("--ray needs Ray: pip install 'sorl[ray]' (ray[default])") from None
         self.ray = ray
-        self._owned = False
         kw: dict[str, Any] = {"log_to_driver": False, "ignore_reinit_error": True,
                               "include_dashboard": False}
+        # ray.init installs its own SIGTERM handler (it exits at once): keep sorl's, so that a
+        # SIGTERM stops the grid as Ctrl-C does, with checkpoints and the resume line
+        saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
             if address == "local":
-                ray.init(num_cpus=workers, _node_ip_address="127.0.0.1", **kw)
-                self._owned = True
+                from sorl.envs.torcs.launcher import problems
+
+                n = workers or os.cpu_count() or 1
+                ray.init(num_cpus=n, _node_ip_address="127.0.0.1",
+                         resources={} if problems() else {"torcs": 1.0}, **kw)
             else:
                 if address != "auto":
                     _probe(address)
@@ -154,13 +235,74 @@ class RayBackend(Backend):
         except Exception as e:  # ConnectionError, RuntimeError from ray.init
             msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             raise RayError(f"--ray {address}: cannot connect ({msg})") from None
+        finally:
+            for sig, handler in saved.items():
+                if handler is not None:
+                    signal.signal(sig, handler)
+        try:
+            self._check(address, torcs)
+        except BaseException:
+            ray.shutdown()
+            raise
+        total = ray.cluster_resources()
+        self.workers = workers or max(1, int(total.get("CPU", 1)))
+        from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
         from sorl.experiments.worker import execute_run
 
-        # max_calls=1: a fresh worker process per run, as in the local pool.
+        here = ray.get_runtime_context().get_node_id()
+        self.inbox = ray.remote(num_cpus=0)(Inbox).options(
+            scheduling_strategy=NodeAffinitySchedulingStrategy(here, soft=False)).remote()
+        # max_calls=1: a fresh worker process per run, as in the local pool; no Ray retries:
+        # the grid loop retries a run itself, from its checkpoint
         self._remote = ray.remote(num_cpus=1, max_retries=0, max_calls=1)(execute_run)
 
+    def _check(self, address: str, torcs: bool) -> None:
+        """Refuse a cluster with a node that runs another sorl, or without a TORCS node for a
+        grid with TORCS runs (one line each)."""
+        from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+        from sorl.experiments.facts import code_hash
+
+        ray = self.ray
+        self.code = code_hash()
+        facts = ray.remote(num_cpus=0)(node_facts)
+        nodes = [n for n in ray.nodes() if n.get("Alive")]
+        refs = [facts.options(scheduling_strategy=NodeAffinitySchedulingStrategy(
+            n["NodeID"], soft=False)).remote() for n in nodes]
+        try:
+            got = ray.get(refs, timeout=PROBE_S)
+        except ray.exceptions.GetTimeoutError:
+            raise RayError(f"--ray {address}: not every node answered the version check in "
+                           f"{PROBE_S:.0f} s; check the cluster (ray status)") from None
+        for f in got:
+            if f["code"] != self.code:
+                raise RayError(f"--ray {address}: node {f['host']} runs sorl {f['code']}, this "
+                               f"driver sorl {self.code} (content hashes): install this sorl "
+                               "on every node, then restart its Ray (ray stop; ray start ...)")
+        self.nodes = got
+        if torcs and not ray.cluster_resources().get("torcs"):
+            raise RayError(f"--ray {address}: the grid has TORCS runs and no node offers the "
+                           "`torcs` resource: start the nodes that have TORCS with ray start "
+                           "... --resources='{\"torcs\": 1}' (--ray local adds it where TORCS "
+                           "is ready: sorl torcs check)")
+
     def submit(self, task: dict[str, Any]) -> Any:
-        return self._remote.remote(task)
+        opts: dict[str, Any] = {}
+        if needs_torcs(task["config"]):
+            opts["resources"] = {"torcs": TORCS_SHARE}
+        task = {**task, "sigterm": True, "claim_core": True, "code": self.code,
+                "inbox": self.inbox, "seed": self._seed(Path(task["run_dir"]))}
+        return self._remote.options(**opts).remote(task)
+
+    def _seed(self, run_dir: Path) -> Any:
+        """The run's files on the driver (a retry resumes from its checkpoint), in the object
+        store for a node that cannot see them; None for a run without a checkpoint."""
+        from sorl.experiments.worker import run_files
+
+        if not (run_dir / "checkpoints" / "latest.pkl").exists():
+            return None
+        return self.ray.put({f: (run_dir / f).read_bytes() for f in run_files(run_dir)})
 
     def wait(self, handles: list[Any], timeout: float) -> list[Any]:
         done, _ = self.ray.wait(handles, num_returns=1, timeout=timeout)
@@ -168,6 +310,21 @@ class RayBackend(Backend):
 
     def result(self, handle: Any) -> dict[str, Any]:
         return self.ray.get(handle)
+
+    def messages(self) -> list[dict[str, Any]]:
+        return self.ray.get(self.inbox.take.remote(), timeout=60)
+
+    def stop_workers(self, handles: list[Any], wait_s: float) -> list[str]:
+        # ray.cancel raises KeyboardInterrupt in the task (through its SIGINT handler, which
+        # defers it out of a training step): it checkpoints and ends, as a local worker does
+        if not handles:
+            return []
+        for h in handles:
+            self.ray.cancel(h)
+        _, left = self.ray.wait(handles, num_returns=len(handles), timeout=wait_s)
+        for h in left:
+            self.ray.cancel(h, force=True)
+        return [f"task {h.task_id().hex()[:16]}" for h in left]
 
     def close(self, cancel: bool = False) -> None:
         # an owned local instance is shut down; a cluster keeps running (this driver leaves it)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import typing
 from pathlib import Path
@@ -41,8 +40,9 @@ def reproduce_main(argv: list[str]) -> int:
                    help="a preset of the grid file: quick, small or paper (default: paper)")
     p.add_argument("--seeds", type=int, default=None, help="seeds per variant (default: grid's)")
     p.add_argument("--results", default="results", help="results directory (default results/)")
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
-                   help="runs at a time (default: the number of cores)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="runs at a time (default: the number of cores; with --ray, the "
+                        "cluster's CPUs)")
     p.add_argument("--ray", default=None, metavar="ADDRESS",
                    help="run as Ray tasks on the cluster at ADDRESS (HOST:PORT, auto), or on a "
                         "private local instance (local)")
@@ -74,7 +74,7 @@ def reproduce_main(argv: list[str]) -> int:
                         "own, predict from those of results directory DIR (another grid on "
                         "the same env) (repeatable)")
     ns = p.parse_args(argv)
-    if ns.workers < 1:
+    if ns.workers is not None and ns.workers < 1:
         p.error("--workers must be >= 1")
     import time
 
@@ -118,7 +118,7 @@ def reproduce_main(argv: list[str]) -> int:
         print(f"sorl reproduce: time budget: {complete} run(s) complete, {len(res.stopped)} "
               f"in flight with a checkpoint (resumable), {len(res.not_started)} not started"
               + (f", {len(res.failed)} failed" if res.failed else "")
-              + (f"; the rest needs up to {bud.clock(res.left_s)} at {ns.workers} at a time "
+              + (f"; the rest needs up to {bud.clock(res.left_s)} at {res.workers} at a time "
                  "(pessimistic): run the same command again to go on" if res.undone else ""),
               file=sys.stderr)
     if not ns.no_report:

@@ -35,3 +35,16 @@ def machine() -> dict[str, Any]:
         pass
     return {"nproc": os.cpu_count() or 1, "cpu": model, "python": platform.python_version(),
             "host": platform.node()}
+
+
+def code_hash() -> str:
+    """A content hash of the imported sorl package's Python sources (12 hex digits): the same
+    on two machines exactly when they run the same sorl, whether or not either is a git
+    checkout (a Ray node may have it from a wheel)."""
+    import hashlib
+
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for p in sorted(root.rglob("*.py")):
+        h.update(p.relative_to(root).as_posix().encode() + b"\0" + p.read_bytes() + b"\0")
+    return h.hexdigest()[:12]

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import datetime as dt
 import json
+import os
 import shlex
 import time
 from collections.abc import Callable
@@ -33,7 +34,13 @@ from sorl import interrupt
 from sorl.checkpoint import write_bytes_atomic
 from sorl.experiments import budget as bud
 from sorl.experiments import carry as carries
-from sorl.experiments.backends import Backend, LocalBackend, RayBackend, cpu_slots
+from sorl.experiments.backends import (
+    Backend,
+    LocalBackend,
+    RayBackend,
+    cpu_slots,
+    needs_torcs,
+)
 from sorl.experiments.commits import commit_paths, git_toplevel, result_paths
 from sorl.experiments.facts import git_commit, machine
 from sorl.experiments.grid import Grid, RunSpec
@@ -67,6 +74,9 @@ class RunState:
     state: str = "pending"  # pending | running | done | failed | skipped | stopped | unstarted
     #: The run's names in the manifest, ``grid:variant`` (a shared run has several).
     names: tuple[str, ...] = ()
+    #: Under Ray: the node of each attempt (``host``, ``node_id``), as the run reported it
+    #: when it started.
+    nodes: list[dict[str, str]] = field(default_factory=list)
 
     @property
     def who(self) -> str:
@@ -87,6 +97,8 @@ class GridResult:
     #: With a time budget: runs stopped with a checkpoint (resumable), runs not started, and
     #: the predicted wall time of the rest at ``workers`` runs at a time (pessimistic).
     stopped: list[str] = field(default_factory=list)
+    #: Runs at a time (``--workers``, or the cores or the Ray cluster's CPUs it defaulted to).
+    workers: int = 0
     not_started: list[str] = field(default_factory=list)
     left_s: float = 0.0
 
@@ -115,7 +127,7 @@ def run_grids(
     results: Path,
     preset: str,
     *,
-    workers: int,
+    workers: int | None,
     ray_address: str | None = None,
     command: str = "",
     progress: bool = True,
@@ -140,6 +152,7 @@ def run_grids(
     ``rates_from``: results directories whose complete runs also inform the prediction.
     ``carry`` (with ``commit``): commit the checkpoints of the runs stopped at ``stop_at`` or
     in flight when the grid is interrupted, and start a run when some of its training fits.
+    ``workers`` None: this machine's cores, or the Ray cluster's CPUs.
     """
     check_code(grids)
     carry = carry and commit  # a carry is a commit
@@ -153,8 +166,14 @@ def run_grids(
     # a fresh clone: runs stopped by an earlier piece resume from their carried checkpoints
     restored = {r.run_id for r in unique_runs(grids)
                 if carries.restore(results / "runs" / r.run_id)}
-    backend: Backend = (RayBackend(ray_address, workers) if ray_address
-                         else LocalBackend(workers))
+    backend: Backend
+    if ray_address:
+        torcs = any(needs_torcs(r.config) for r in unique_runs(grids))
+        ray_backend = RayBackend(ray_address, workers, torcs=torcs)
+        backend, workers = ray_backend, ray_backend.workers
+    else:
+        workers = workers or os.cpu_count() or 1
+        backend = LocalBackend(workers)
     results.mkdir(parents=True, exist_ok=True)
     rate = float("nan")
     if rate_fn is not None:
@@ -179,7 +198,7 @@ def run_grids(
     states = [RunState(r, results / "runs" / r.run_id, budgets[r.run_id],
                        names=tuple(names.get(r.run_id, ())))
               for r in unique_runs(grids)]
-    out = GridResult()
+    out = GridResult(workers=workers)
     for s in states:
         if not (s.dir / "summary.json").exists() and _copy_from(reuse, s):
             out.reused.append(s.spec.run_id)
@@ -237,6 +256,25 @@ def run_grids(
             view.log(f"[yellow]not committed[/] {s.who}: {err}")
 
     running: dict[Any, RunState] = {}
+    by_id = {s.spec.run_id: s for s in states}
+
+    def absorb(msgs: list[dict[str, Any]]) -> None:
+        """The runs' reports (Ray): where an attempt runs; a remote run's changed files, the
+        logs before the checkpoints (so that the logs never hold fewer episodes)."""
+        for m in msgs:
+            s = by_id.get(str(m.get("run")))
+            if s is None or m.get("attempt") != s.attempts:  # an earlier attempt's
+                continue
+            if m["kind"] == "start":
+                s.nodes.append({"host": str(m["node"]), "node_id": str(m["node_id"])})
+                view.log(f"{s.who} attempt {s.attempts} runs on {m['node']} (node "
+                         f"{str(m['node_id'])[:8]})"
+                         + ("" if m.get("shared") else " (no results dir there: its files "
+                            "are sent here)"))
+            elif m["kind"] == "files":
+                for rel in sorted(m["files"], key=lambda f: f.startswith("checkpoints/")):
+                    write_bytes_atomic(s.dir / rel, m["files"][rel])
+
     queue = [s for s in states if s.state == "pending"]
     token = manifest["token"] if ray_address else None
     slots = cpu_slots(workers) if (pin and not ray_address) else [None] * workers
@@ -268,7 +306,7 @@ def run_grids(
                 config = s.spec.config
                 if stop_at:  # stop_at_unix is bookkeeping: the run id does not change
                     config = {**config, "stop_at_unix": stop_at - margin(s)}
-                task = {"run_dir": str(s.dir), "config": config,
+                task = {"run_dir": str(s.dir), "config": config, "attempt": s.attempts,
                         "results": str(results), "token": token, "cpus": slots[slot],
                         "workers": workers, "matmul_flops": rate,
                         "generalise": list(tracks.get(s.spec.grid, ()))}
@@ -277,7 +315,9 @@ def run_grids(
                 view.log(f"start {s.who}" + (f" (attempt {s.attempts})"
                                                        if s.attempts > 1 else ""))
             interrupt.check()
-            for h in backend.wait(list(running), timeout=1.0):
+            finished = backend.wait(list(running), timeout=1.0)
+            absorb(backend.messages())  # a run's last reports arrive before its result
+            for h in finished:
                 s = running.pop(h)
                 free.append(slot_of.pop(h))
                 free.sort()
@@ -331,9 +371,13 @@ def run_grids(
         out.interrupted = True
         if running:
             view.log(f"stopping: waiting for {len(running)} run(s) in flight to checkpoint")
-        for pid in backend.stop_workers(STOP_WAIT_S):
-            view.log(f"[red]killed[/] worker {pid}: it did not stop within {STOP_WAIT_S:.0f} s "
+        for what in backend.stop_workers(list(running), STOP_WAIT_S):
+            view.log(f"[red]killed[/] {what}: it did not stop within {STOP_WAIT_S:.0f} s "
                      "of the stop (its run resumes from its last periodic checkpoint)")
+        try:
+            absorb(backend.messages())  # a remote run's checkpoint of the stop
+        except Exception as e:  # a cluster that went away with the stop: nothing more comes
+            view.log(f"[yellow]no last reports[/] from the cluster: {_error_line(e)}")
         raise
     finally:
         backend.close(cancel=out.interrupted)  # the workers have saved their checkpoints
@@ -349,6 +393,8 @@ def run_grids(
         inv.update(wall_s=round(out.wall_s, 1), finished=not out.interrupted,
                    runs_done=out.done, runs_skipped=out.skipped, runs_failed=out.failed,
                    runs_reused=out.reused)
+        if ray_address:
+            inv["nodes"] = {s.spec.run_id: s.nodes for s in states if s.nodes}
         if stop_at:
             preds = [predicted(s) for s in states if s.state in ("stopped", "unstarted")]
             # the longest run, or the runs packed on the workers, whichever is longer
@@ -398,6 +444,8 @@ def _write_status(s: RunState) -> None:
                               "state": s.state, "attempts": s.attempts, "errors": s.errors}
     if s.state == "stopped":  # by the time budget, with its checkpoint: not a failure
         status["resumable"] = True
+    if s.nodes:
+        status["nodes"] = s.nodes
     write_bytes_atomic(s.dir / "status.json", (json.dumps(status, indent=2) + "\n").encode())
 
 

@@ -1,0 +1,121 @@
+"""Ray tasks pinned to a core of their own: two concurrent DDPG runs on a 2-CPU Ray node
+against one alone, with the Ray backend's pinning (``claim_core``) and without.
+
+A grid under ``--ray`` runs one run per Ray task (``num_cpus=1``); Ray does not pin tasks, and
+XLA sizes its thread pool to every core a process may use, so two unpinned runs on a 2-core
+node oversubscribe it. Each task here is the InvertedPendulum learner of
+``train_throughput.py`` (DDPG 300/600, batch 32), stepped as the trainer steps it: warmed up
+(compilation, a filled batch) untimed, then ``--steps`` timed steps started together with the
+other task (a barrier actor). Printed and written as ratios measured in this one invocation:
+
+- ``two_over_one_pinned``: the aggregate steps/s of two pinned tasks over twice one pinned task
+  alone (1.0: no contention; issue 27 asks >= 0.9 on a 2-core node),
+- ``two_over_one_unpinned``: the same without pinning,
+- ``pinned_over_unpinned_two``: two pinned tasks' aggregate over two unpinned tasks'.
+
+    python benchmarks/ray_pinning.py [--steps 4000] [--rounds 3] [--out FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+from pathlib import Path
+from typing import Any
+
+from _common import write_json
+
+HERE = str(Path(__file__).resolve().parent)
+
+
+class Barrier:
+    def __init__(self, n: int):
+        self.n, self.ready = n, 0
+
+    def arrive(self) -> None:
+        self.ready += 1
+
+    def go(self) -> bool:
+        return self.ready >= self.n
+
+
+def one_task(pin: bool, steps: int, barrier: Any, here: str) -> dict[str, Any]:
+    import sys
+
+    import ray
+
+    sys.path.insert(0, here)
+    core = None
+    if pin:
+        from sorl.experiments.backends import claim_core
+
+        core = claim_core()
+    from train_throughput import SorlLoop
+
+    lp = SorlLoop("ddpg", warm=500)
+    lp.run(800, timed=False)
+    ray.get(barrier.arrive.remote())
+    while not ray.get(barrier.go.remote()):
+        time.sleep(0.01)
+    lp.run(steps)
+    return {"steps_per_s": lp.steps / lp.seconds, "core": core,
+            "cpus": sorted(os.sched_getaffinity(0))}
+
+
+def measure(ray: Any, task: Any, n: int, pin: bool, steps: int) -> list[dict[str, Any]]:
+    barrier = ray.remote(num_cpus=0)(Barrier).remote(n)
+    return ray.get([task.remote(pin, steps, barrier, HERE) for _ in range(n)])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=4000)
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--out", default="docs/results/benchmarks/ray_pinning.json")
+    a = ap.parse_args()
+    import ray
+
+    from sorl.experiments.facts import machine
+
+    if len(os.sched_getaffinity(0)) < 2:
+        raise SystemExit("ray_pinning: needs 2 cores")
+    ray.init(num_cpus=2, _node_ip_address="127.0.0.1", include_dashboard=False,
+             log_to_driver=False)
+    task = ray.remote(num_cpus=1, max_calls=1)(one_task)
+    rows: dict[str, list[float]] = {k: [] for k in ("one_pinned", "two_pinned", "one_unpinned",
+                                                     "two_unpinned")}
+    cores: list[Any] = []
+    try:
+        for r in range(a.rounds):
+            order = [("one", True), ("two", True), ("one", False), ("two", False)]
+            order = order[r % 4:] + order[:r % 4]  # rotate: a load drift touches every measure
+            for kind, pin in order:
+                res = measure(ray, task, 1 if kind == "one" else 2, pin, a.steps)
+                rows[f"{kind}_{'pinned' if pin else 'unpinned'}"].append(
+                    sum(x["steps_per_s"] for x in res))
+                if pin and kind == "two":
+                    cores.append([x["core"] for x in res])
+                print(f"round {r} {kind} {'pinned' if pin else 'unpinned'}: "
+                      f"{sum(x['steps_per_s'] for x in res):.0f} steps/s", flush=True)
+    finally:
+        ray.shutdown()
+
+    def ratio(num: str, den: str, k: float) -> dict[str, Any]:
+        per = [x / (k * y) for x, y in zip(rows[num], rows[den], strict=True)]
+        return {"median": statistics.median(per), "rounds": per}
+
+    res = {"two_over_one_pinned": ratio("two_pinned", "one_pinned", 2.0),
+           "two_over_one_unpinned": ratio("two_unpinned", "one_unpinned", 2.0),
+           "pinned_over_unpinned_two": ratio("two_pinned", "two_unpinned", 1.0),
+           "steps_per_s": rows, "cores_of_two_pinned": cores, "steps": a.steps,
+           "rounds": a.rounds, "machine": machine()}
+    for k in ("two_over_one_pinned", "two_over_one_unpinned", "pinned_over_unpinned_two"):
+        print(f"{k}: {res[k]['median']:.3f} (rounds: "
+              f"{', '.join(f'{x:.3f}' for x in res[k]['rounds'])})")
+    write_json(a.out, res)
+
+
+if __name__ == "__main__":
+    main()
