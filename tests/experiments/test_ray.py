@@ -70,3 +70,86 @@ def test_worker_ships_files_when_results_dir_is_not_shared(tmp_path: Path) -> No
     assert {"config.toml", "episodes.jsonl", "evals.jsonl", "summary.json",
             "speed.json"} <= set(out["files"])
     assert out["summary"]["episodes"] == 6
+
+
+@pytest.mark.ray
+@pytest.mark.skipif(not HAS_RAY, reason="Ray not installed (pip install 'sorl[ray]')")
+def test_a_node_with_another_sorl_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture,
+                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    """The driver checks every node's sorl (content hash) before the first run: here the
+    driver's own hash is made to differ from its node's."""
+    import ray
+
+    from sorl.experiments import facts
+
+    monkeypatch.setattr(facts, "code_hash", lambda: "0123456789ab")
+    res = tmp_path / "res"
+    try:
+        rc = main(["reproduce", str(MINI), "--preset", "quick", "--results", str(res),
+                   "--ray", "local", "--workers", "1", "--no-progress"])
+    finally:
+        if ray.is_initialized():
+            ray.shutdown()
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1, err
+    assert "this driver sorl 0123456789ab" in err and "install this sorl on every node" in err
+    assert not (res / "runs").exists()
+
+
+@pytest.mark.ray
+@pytest.mark.skipif(not HAS_RAY, reason="Ray not installed (pip install 'sorl[ray]')")
+def test_a_torcs_grid_on_a_cluster_without_torcs_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import ray
+
+    from sorl.envs.torcs import launcher
+
+    monkeypatch.setattr(launcher, "problems", lambda home=None: ["torcs-bin not found"])
+    grid = Path(__file__).parent / "grids" / "torcs-converge.toml"
+    res = tmp_path / "res"
+    try:
+        rc = main(["reproduce", str(grid), "--preset", "paper", "--results", str(res),
+                   "--ray", "local", "--workers", "1", "--no-progress"])
+    finally:
+        if ray.is_initialized():
+            ray.shutdown()
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1, err
+    assert "no node offers the `torcs` resource" in err
+    assert not (res / "runs").exists()
+
+
+def test_each_process_claims_a_core_of_its_own(tmp_path: Path) -> None:
+    """claim_core, as a Ray task pins itself: processes that hold a core's lock file keep it
+    for their lifetime; the next takes another core, and with every core taken none is
+    pinned."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import os, sys; from pathlib import Path; "
+            "from sorl.experiments.backends import claim_core; "
+            "c = claim_core(Path(sys.argv[1])); "
+            "print(c, sorted(os.sched_getaffinity(0)), flush=True); sys.stdin.read()")
+    cores = sorted(os.sched_getaffinity(0))
+    procs, seen = [], []
+    try:
+        for _ in range(len(cores) + 1):
+            p = subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], text=True,
+                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+            procs.append(p)
+            assert p.stdout is not None
+            seen.append(p.stdout.readline().split(" ", 1))
+    finally:
+        for p in procs:
+            p.communicate("")
+    claimed = [s[0] for s in seen]
+    assert claimed == [str(c) for c in cores] + ["None"]
+    for c, rest in seen[:-1]:
+        assert rest.strip() == f"[{c}]"  # pinned to the core it holds
+    assert seen[-1][1].strip() == str(cores)  # not pinned
+    # a process that ended gave its core back
+    p = subprocess.run([sys.executable, "-c", code, str(tmp_path)], input="", text=True,
+                       capture_output=True)
+    assert p.stdout.split(" ", 1)[0] == str(cores[0])
