@@ -272,7 +272,9 @@ def run_grids(
                          + ("" if m.get("shared") else " (no results dir there: its files "
                             "are sent here)"))
             elif m["kind"] == "files":
-                for rel in sorted(m["files"], key=lambda f: f.startswith("checkpoints/")):
+                order = sorted(m["files"], key=lambda f: (f.startswith("checkpoints/"),
+                                                          f.endswith("/latest.pkl")))
+                for rel in order:  # latest.pkl, which a resume reads, last
                     write_bytes_atomic(s.dir / rel, m["files"][rel])
 
     queue = [s for s in states if s.state == "pending"]
