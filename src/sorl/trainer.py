@@ -60,6 +60,9 @@ class Progress:
     # Training episode since which the evaluations repeat one trajectory after exploration
     # ended (sorl.diagnostics.frozen_since), or None.
     frozen_episode: int | None = None
+    # A stop (Ctrl-C, SIGTERM) came during the evaluation due after episode ``episode``: a
+    # resumed run does that evaluation first, as a run never stopped did.
+    eval_pending: bool = False
 
 
 def episode_seed(seed: int, episode: int, stream: int = 0) -> int:
@@ -287,7 +290,26 @@ def run(
     t0 = time.perf_counter() - prog.wall_s
     saved_at = time.monotonic()
     last_eval: dict[str, Any] | None = prog.last_eval
+
+    def evaluate() -> dict[str, Any]:
+        prog.eval_pending = True
+        ev = _eval(agent, eval_env, cfg, prog, evals_log, scalars, rd, eval_rows)
+        prog.eval_pending = False
+        prog.frozen_episode = frozen_since(eval_rows, cfg.frozen_evals, explore_end)
+        # the ungated evaluation's gate_activations is 0 by construction
+        prog.last_eval = {
+            k: v
+            for k, v in ev.items()
+            if k in ("return", "length", "survived", "return_gated", "gate_activations_gated")
+        }
+        if prog.first_pass_episode == prog.episode:
+            save(rd / FIRST_PASS)
+        return ev
+
     try:
+        if prog.eval_pending:  # stopped during this evaluation: it comes before the next episode
+            last_eval = evaluate()
+            prog.wall_s = time.perf_counter() - t0
         while _budget_left(cfg, prog) and not prog.done:
             interrupt.check()
             if cfg.stop_at_unix and time.time() >= cfg.stop_at_unix:
@@ -322,17 +344,7 @@ def run(
                 scalars.add(f"train/{k}", rec.get(k), prog.step)
             scalars.add("time/steps_per_s", bar.steps_per_s(prog), prog.step)
             if cfg.eval_every and prog.episode % cfg.eval_every == 0:
-                last_eval = _eval(agent, eval_env, cfg, prog, evals_log, scalars, rd, eval_rows)
-                prog.frozen_episode = frozen_since(eval_rows, cfg.frozen_evals, explore_end)
-                # the ungated evaluation's gate_activations is 0 by construction
-                prog.last_eval = {
-                    k: v
-                    for k, v in last_eval.items()
-                    if k in ("return", "length", "survived", "return_gated",
-                             "gate_activations_gated")
-                }
-                if prog.first_pass_episode == prog.episode:
-                    save(rd / FIRST_PASS)
+                last_eval = evaluate()
             prog.wall_s = time.perf_counter() - t0
             bar.update(rec, last_eval, prog)
             due = cfg.checkpoint_every and prog.episode % cfg.checkpoint_every == 0
