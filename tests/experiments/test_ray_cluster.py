@@ -103,9 +103,9 @@ def test_a_grid_with_a_torcs_run_finishes_across_the_nodes(cluster: Nodes, tmp_p
     torcs = (Path(__file__).parent / "grids" / "torcs-converge.toml").read_text()
     torcs = torcs.replace('generalise = ["road/spring", "road/e-track-2"]\n', "")
     (tmp_path / "t.toml").write_text(torcs.replace("episodes = 8", "episodes = 3"))
-    grids = [load_grid(str(MINI), "quick"), load_grid(str(tmp_path / "t.toml"), "quick")]
+    grids = [load_grid(str(MINI), "paper"), load_grid(str(tmp_path / "t.toml"), "paper")]
     res = tmp_path / "res"
-    out = run_grids(grids, res, "quick", workers=None, ray_address=cluster.address,
+    out = run_grids(grids, res, "paper", workers=None, ray_address=cluster.address,
                     progress=False)
     assert out.workers == 2  # the cluster's CPUs
     assert out.done == 5 and not out.failed, out
@@ -117,8 +117,8 @@ def test_a_grid_with_a_torcs_run_finishes_across_the_nodes(cluster: Nodes, tmp_p
     for g in grids:
         for r in g.runs():
             d = res / "runs" / r.run_id
-            assert len(read_jsonl(d / "episodes.jsonl")) == int(r.config["episodes"])
-            assert (d / "summary.json").exists()
+            summary = json.loads((d / "summary.json").read_text())  # the TORCS run converges
+            assert len(read_jsonl(d / "episodes.jsonl")) == summary["episodes"] > 0
             # B's runs sent their checkpoints too (a retry elsewhere would resume from them)
             assert (d / "checkpoints" / "latest.pkl").exists()
             assert json.loads((d / "status.json").read_text())["nodes"] == nodes[r.run_id]
@@ -130,15 +130,16 @@ def _paused(cluster: Nodes) -> str:
 
 
 def _one_run_paused(cluster: Nodes, res: Path, p: subprocess.Popen) -> tuple[str, Path]:
-    """Wait until the first run pauses (2 episodes in) and its checkpoint is in the driver's
-    results dir (a run on B sends it within seconds); its node's name and run dir."""
+    """Wait until the first run pauses (2 episodes in, in the evaluation after them) and a
+    checkpoint of it is in the driver's results dir (the one after its first episode; a run on
+    B sends it within seconds); its node's name and run dir."""
     _wait_for(lambda: _paused(cluster) != "", p, 300, "a paused run")
-    (rd,) = [d for d in (res / "runs").iterdir() if (d / "episodes.jsonl").exists()]
 
-    def there() -> bool:
-        ck = rd / "checkpoints" / "latest.pkl"
-        return ck.exists() and checkpoint.load(rd)["progress"]["episode"] == 2
+    def there() -> list[Path]:
+        return [d for d in (res / "runs").iterdir() if (d / "checkpoints" / "latest.pkl").exists()
+                and checkpoint.load(d)["progress"]["episode"] >= 1]
     _wait_for(there, p, 60, "its checkpoint on the driver")
+    (rd,) = there()
     return _paused(cluster), rd
 
 
@@ -164,7 +165,7 @@ def test_a_run_whose_node_dies_is_retried_elsewhere_from_its_checkpoint(
     ids = [n["node_id"] for n in status["nodes"]]
     assert len(ids) == 2 and ids[0] != ids[1], status  # two attempts, on two nodes
     after = read_jsonl(rd / "episodes.jsonl")
-    assert after[:2] == before and [e["episode"] for e in after] == list(range(6))
+    assert _strip(after[:2]) == _strip(before) and [e["episode"] for e in after] == list(range(6))
     assert _evals(res) == _evals(reference)  # nothing lost, nothing counted twice
     assert _manifest(res)["invocations"][-1]["nodes"][rd.name] == status["nodes"]
 
