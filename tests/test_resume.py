@@ -93,3 +93,46 @@ def test_kill_and_resume_is_exact(tmp_path: Path):
     assert _keys(ea, ["eval", "step", "eval_return", "eval_return_gated"]) == _keys(
         eb, ["eval", "step", "eval_return", "eval_return_gated"]
     )
+
+
+def test_a_stop_during_an_evaluation_redoes_it_on_resume(tmp_path: Path, monkeypatch) -> None:
+    """Ctrl-C or SIGTERM inside an evaluation (the episode before it is logged, the checkpoint
+    written at the stop holds it): the resumed run does that evaluation before its next
+    episode, and its evaluations and episodes are those of a run never stopped."""
+    import gymnasium as gym
+    import pytest
+
+    import sorl
+    from sorl import trainer
+    from tests.conftest import SMALL
+
+    def fresh(rd: Path) -> tuple[object, gym.Env]:
+        env = gym.make("InvertedPendulum-v5")
+        agent = sorl.make_agent("so-ddpg", env, seed=5, **SMALL, warmup_steps=50, eval_every=2,
+                                checkpoint_every=0, gate="threshold", threshold=0.5)
+        return agent, env
+
+    agent, env = fresh(tmp_path / "straight")
+    sorl.train(agent, env, episodes=8, run_dir=tmp_path / "straight", progress=False)
+    real, calls = trainer._eval, []
+
+    def stop_in_the_second(*a, **kw):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt  # as a stop that lands in the evaluation's episode
+        return real(*a, **kw)
+
+    monkeypatch.setattr(trainer, "_eval", stop_in_the_second)
+    agent, env = fresh(tmp_path / "stopped")
+    with pytest.raises(KeyboardInterrupt):
+        sorl.train(agent, env, episodes=8, run_dir=tmp_path / "stopped", progress=False)
+    monkeypatch.setattr(trainer, "_eval", real)
+    assert len(read_jsonl(tmp_path / "stopped" / "episodes.jsonl")) == 4
+    assert len(read_jsonl(tmp_path / "stopped" / "evals.jsonl")) == 1
+    agent, env = fresh(tmp_path / "stopped")
+    sorl.train(agent, env, episodes=8, run_dir=tmp_path / "stopped", resume=True,
+               progress=False)
+    keys = ("episode", "step", "eval_return", "return", "length")
+    for f in ("evals.jsonl", "episodes.jsonl"):
+        assert _keys(read_jsonl(tmp_path / "stopped" / f), keys) == \
+            _keys(read_jsonl(tmp_path / "straight" / f), keys), f
