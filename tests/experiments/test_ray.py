@@ -72,28 +72,34 @@ def test_worker_ships_files_when_results_dir_is_not_shared(tmp_path: Path) -> No
     assert out["summary"]["episodes"] == 6
 
 
-@pytest.mark.ray
-@pytest.mark.skipif(not HAS_RAY, reason="Ray not installed (pip install 'sorl[ray]')")
-def test_a_node_with_another_sorl_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture,
-                                             monkeypatch: pytest.MonkeyPatch) -> None:
-    """The driver checks every node's sorl (content hash) before the first run: here the
-    driver's own hash is made to differ from its node's."""
+def _refused(tmp_path: Path, capsys: pytest.CaptureFixture, grid: Path, preset: str) -> str:
+    """``sorl reproduce GRID --ray local``'s one-line refusal (exit 2, no run written)."""
     import ray
 
-    from sorl.experiments import facts
-
-    monkeypatch.setattr(facts, "code_hash", lambda: "0123456789ab")
     res = tmp_path / "res"
     try:
-        rc = main(["reproduce", str(MINI), "--preset", "quick", "--results", str(res),
+        rc = main(["reproduce", str(grid), "--preset", preset, "--results", str(res),
                    "--ray", "local", "--workers", "1", "--no-progress"])
     finally:
         if ray.is_initialized():
             ray.shutdown()
     err = capsys.readouterr().err
     assert rc == 2 and err.count("\n") == 1, err
-    assert "this driver sorl 0123456789ab" in err and "install this sorl on every node" in err
     assert not (res / "runs").exists()
+    return err
+
+
+@pytest.mark.ray
+@pytest.mark.skipif(not HAS_RAY, reason="Ray not installed (pip install 'sorl[ray]')")
+def test_a_node_with_another_sorl_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture,
+                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    """The driver checks every node's sorl (content hash) before the first run: here the
+    driver's own hash is made to differ from its node's."""
+    from sorl.experiments import facts
+
+    monkeypatch.setattr(facts, "code_hash", lambda: "0123456789ab")
+    err = _refused(tmp_path, capsys, MINI, "quick")
+    assert "this driver sorl 0123456789ab" in err and "install this sorl on every node" in err
 
 
 @pytest.mark.ray
@@ -101,23 +107,12 @@ def test_a_node_with_another_sorl_is_refused(tmp_path: Path, capsys: pytest.Capt
 def test_a_torcs_grid_on_a_cluster_without_torcs_is_refused(
     tmp_path: Path, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import ray
-
     from sorl.envs.torcs import launcher
 
     monkeypatch.setattr(launcher, "problems", lambda home=None: ["torcs-bin not found"])
-    grid = Path(__file__).parent / "grids" / "torcs-converge.toml"
-    res = tmp_path / "res"
-    try:
-        rc = main(["reproduce", str(grid), "--preset", "paper", "--results", str(res),
-                   "--ray", "local", "--workers", "1", "--no-progress"])
-    finally:
-        if ray.is_initialized():
-            ray.shutdown()
-    err = capsys.readouterr().err
-    assert rc == 2 and err.count("\n") == 1, err
+    err = _refused(tmp_path, capsys, Path(__file__).parent / "grids" / "torcs-converge.toml",
+                   "paper")
     assert "no node offers the `torcs` resource" in err
-    assert not (res / "runs").exists()
 
 
 def test_each_process_claims_a_core_of_its_own(tmp_path: Path) -> None:

@@ -143,14 +143,20 @@ def _one_run_paused(cluster: Nodes, res: Path, p: subprocess.Popen) -> tuple[str
     return _paused(cluster), rd
 
 
+def _paused_grid(cluster: Nodes, tmp_path: Path) -> tuple[Path, list[str]]:
+    """The pausing grid's results dir and command, one run at a time, its first run to pause
+    2 episodes in."""
+    res = tmp_path / "res"
+    cluster.hold.write_text("")
+    return res, [*CMD, "reproduce", str(pausing_grid(tmp_path)), "--preset", "quick",
+                 "--results", str(res), "--ray", cluster.address, "--workers", "1",
+                 "--no-progress", "--no-report"]
+
+
 def test_a_run_whose_node_dies_is_retried_elsewhere_from_its_checkpoint(
     cluster: Nodes, reference: Path, tmp_path: Path
 ) -> None:
-    grid = pausing_grid(tmp_path)
-    res = tmp_path / "res"
-    cluster.hold.write_text("")
-    args = [*CMD, "reproduce", str(grid), "--preset", "quick", "--results", str(res), "--ray",
-            cluster.address, "--workers", "1", "--no-progress", "--no-report"]
+    res, args = _paused_grid(cluster, tmp_path)
     with _session(args) as p:
         name, rd = _one_run_paused(cluster, res, p)
         before = read_jsonl(rd / "episodes.jsonl")
@@ -173,11 +179,7 @@ def test_a_run_whose_node_dies_is_retried_elsewhere_from_its_checkpoint(
 def test_sigterm_to_the_driver_then_the_same_command_completes_the_grid(
     cluster: Nodes, reference: Path, tmp_path: Path
 ) -> None:
-    grid = pausing_grid(tmp_path)
-    res = tmp_path / "res"
-    cluster.hold.write_text("")
-    args = [*CMD, "reproduce", str(grid), "--preset", "quick", "--results", str(res), "--ray",
-            cluster.address, "--workers", "1", "--no-progress", "--no-report"]
+    res, args = _paused_grid(cluster, tmp_path)
     with _session(args) as p:
         _, rd = _one_run_paused(cluster, res, p)
         p.send_signal(signal.SIGTERM)
