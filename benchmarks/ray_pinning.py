@@ -11,7 +11,10 @@ other task (a barrier actor). Printed and written as ratios measured in this one
 - ``two_over_one_pinned``: the aggregate steps/s of two pinned tasks over twice one pinned task
   alone (1.0: no contention; issue 27 asks >= 0.9 on a 2-core node),
 - ``two_over_one_unpinned``: the same without pinning,
-- ``pinned_over_unpinned_two``: two pinned tasks' aggregate over two unpinned tasks'.
+- ``pinned_over_unpinned_two``: two pinned tasks' aggregate over two unpinned tasks',
+- ``local_two_over_one_pinned``: the same learner in plain processes pinned as the local
+  backend pins them (``grid_workers.measure``), two over twice one: what the machine allows
+  without Ray; ``ray_over_local_two_pinned``: two pinned Ray tasks over two pinned processes.
 
     python benchmarks/ray_pinning.py [--steps 4000] [--rounds 3] [--out FILE]
 """
@@ -26,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from _common import write_json
+from grid_workers import measure as local_measure
 
 HERE = str(Path(__file__).resolve().parent)
 
@@ -84,14 +88,23 @@ def main() -> None:
     ray.init(num_cpus=2, _node_ip_address="127.0.0.1", include_dashboard=False,
              log_to_driver=False)
     task = ray.remote(num_cpus=1, max_calls=1)(one_task)
-    rows: dict[str, list[float]] = {k: [] for k in ("one_pinned", "two_pinned", "one_unpinned",
-                                                     "two_unpinned")}
+    rows: dict[str, list[float]] = {k: [] for k in (
+        "one_pinned", "two_pinned", "one_unpinned", "two_unpinned", "one_local", "two_local")}
+    cpus = sorted(os.sched_getaffinity(0))[:2]
     cores: list[Any] = []
     try:
         for r in range(a.rounds):
-            order = [("one", True), ("two", True), ("one", False), ("two", False)]
-            order = order[r % 4:] + order[:r % 4]  # rotate: a load drift touches every measure
+            order: list[tuple[str, bool | None]] = [
+                ("one", True), ("two", True), ("one", False), ("two", False), ("one", None),
+                ("two", None)]
+            order = order[r % 6:] + order[:r % 6]  # rotate: a load drift touches every measure
             for kind, pin in order:
+                if pin is None:  # plain processes, no Ray
+                    rates = local_measure([[c] for c in cpus[:1 if kind == "one" else 2]],
+                                          a.steps)
+                    rows[f"{kind}_local"].append(sum(rates))
+                    print(f"round {r} {kind} local pinned: {sum(rates):.0f} steps/s", flush=True)
+                    continue
                 res = measure(ray, task, 1 if kind == "one" else 2, pin, a.steps)
                 rows[f"{kind}_{'pinned' if pin else 'unpinned'}"].append(
                     sum(x["steps_per_s"] for x in res))
@@ -109,9 +122,12 @@ def main() -> None:
     res = {"two_over_one_pinned": ratio("two_pinned", "one_pinned", 2.0),
            "two_over_one_unpinned": ratio("two_unpinned", "one_unpinned", 2.0),
            "pinned_over_unpinned_two": ratio("two_pinned", "two_unpinned", 1.0),
+           "local_two_over_one_pinned": ratio("two_local", "one_local", 2.0),
+           "ray_over_local_two_pinned": ratio("two_pinned", "two_local", 1.0),
            "steps_per_s": rows, "cores_of_two_pinned": cores, "steps": a.steps,
            "rounds": a.rounds, "machine": machine()}
-    for k in ("two_over_one_pinned", "two_over_one_unpinned", "pinned_over_unpinned_two"):
+    for k in ("two_over_one_pinned", "two_over_one_unpinned", "pinned_over_unpinned_two",
+              "local_two_over_one_pinned", "ray_over_local_two_pinned"):
         print(f"{k}: {res[k]['median']:.3f} (rounds: "
               f"{', '.join(f'{x:.3f}' for x in res[k]['rounds'])})")
     write_json(a.out, res)
