@@ -11,6 +11,7 @@ import os
 import signal
 import socket
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -236,9 +237,10 @@ class RayBackend(Backend):
             msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             raise RayError(f"--ray {address}: cannot connect ({msg})") from None
         finally:
-            for sig, handler in saved.items():
-                if handler is not None:
-                    signal.signal(sig, handler)
+            if threading.current_thread() is threading.main_thread():  # else: not settable
+                for sig, handler in saved.items():
+                    if handler is not None:
+                        signal.signal(sig, handler)
         try:
             self._check(address, torcs)
         except BaseException:
