@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import socket
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -148,3 +149,54 @@ def test_each_process_claims_a_core_of_its_own(tmp_path: Path) -> None:
     p = subprocess.run([sys.executable, "-c", code, str(tmp_path)], input="", text=True,
                        capture_output=True)
     assert p.stdout.split(" ", 1)[0] == str(cores[0])
+
+
+@pytest.mark.ray
+@pytest.mark.slow
+@pytest.mark.skipif(not HAS_RAY, reason="Ray not installed (pip install 'sorl[ray]')")
+@pytest.mark.parametrize("how", ["ctrl-c", "sigterm"])
+def test_a_stopped_grid_on_local_ray_checkpoints_and_resumes(tmp_path: Path, how: str) -> None:
+    """The issue's case: ``--ray local --workers 1``, a run in flight, then a terminal's Ctrl-C
+    (SIGINT to the driver's whole process group) or SIGTERM to the driver: the run checkpoints,
+    the manifest says unfinished, the resume line, exit 130 / 143; the same command resumes."""
+    import os
+    import signal
+    import time
+
+    from sorl import checkpoint
+    from sorl.interrupt import EXIT_TERMINATED
+    from tests.experiments.conftest import pausing_grid
+    from tests.experiments.pauseenv import FILE_VAR
+    from tests.experiments.test_sigterm import CMD, _session, _wait_for
+
+    # the run's 3rd reset waits while this file exists, in short sleeps: ray.cancel's
+    # KeyboardInterrupt is raised between two (it cannot wake one long blocking call)
+    hold = tmp_path / "hold"
+    hold.write_text("")
+    res = tmp_path / "res"
+    args = [*CMD, "reproduce", str(pausing_grid(tmp_path)), "--preset", "quick", "--results",
+            str(res), "--ray", "local", "--workers", "1", "--no-progress", "--no-report"]
+
+    def mid_run() -> bool:
+        runs = list((res / "runs").glob("*")) if (res / "runs").exists() else []
+        return any(len(read_jsonl(d / "episodes.jsonl")) >= 2 for d in runs
+                   if (d / "episodes.jsonl").exists())
+
+    with _session(args, env={**os.environ, FILE_VAR: str(hold)}) as p:
+        _wait_for(mid_run, p, 300, "a run 2 episodes in")
+        time.sleep(1.0)  # into the paused reset
+        if how == "ctrl-c":
+            os.killpg(p.pid, signal.SIGINT)  # as a terminal sends it: Ray's head is elsewhere
+        else:
+            p.send_signal(signal.SIGTERM)
+        err = p.communicate(timeout=300)[1]
+    hold.unlink()
+    assert p.returncode == (130 if how == "ctrl-c" else EXIT_TERMINATED), err
+    assert "run the same command again to resume" in err
+    (rd,) = [d for d in (res / "runs").iterdir() if (d / "episodes.jsonl").exists()]
+    assert checkpoint.load(rd)["progress"]["episode"] == len(read_jsonl(rd / "episodes.jsonl"))
+    assert json.loads((res / "manifest.json").read_text())["invocations"][-1]["finished"] is False
+    out = subprocess.run(args, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    for d in (res / "runs").iterdir():
+        assert [e["episode"] for e in read_jsonl(d / "episodes.jsonl")] == list(range(6))

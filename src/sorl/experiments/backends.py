@@ -203,6 +203,73 @@ class Inbox:
         return msgs
 
 
+def _local_head(cpus: int, resources: dict[str, float], wait_s: float = PROBE_S,
+                ) -> tuple[Any, str]:  # fmt: skip
+    """A private Ray head for ``--ray local`` (``ray start --head --block``) in a session of
+    its own, and its address. Not ``ray.init()``'s own instance: its GCS and raylet would be in
+    the driver's process group, and a terminal's Ctrl-C, which goes to the whole group, would
+    kill them and the runs with them before the driver had stopped the runs with their
+    checkpoints."""
+    import json
+    import subprocess
+    import sys
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = int(s.getsockname()[1])
+    log = tempfile.TemporaryFile()  # noqa: SIM115 -- the head writes it as long as it runs
+    cmd = [sys.executable, "-m", "ray.scripts.scripts", "start", "--head", "--block",
+           f"--port={port}", "--node-ip-address=127.0.0.1", f"--num-cpus={cpus}",
+           f"--resources={json.dumps(resources)}", "--include-dashboard=false",
+           "--disable-usage-stats"]
+    # token authentication (Ray's default for `ray start` since 2.5x) is for clusters that
+    # others can reach; this head listens on loopback for this driver only
+    env = {**os.environ, "RAY_AUTH_MODE": "disabled"}
+    head = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                            start_new_session=True, env=env)
+    address, deadline = f"127.0.0.1:{port}", time.monotonic() + wait_s
+    while True:
+        if head.poll() is not None:
+            log.seek(0)
+            lines = [ln for ln in log.read().decode(errors="replace").splitlines() if ln.strip()]
+            why = lines[-1] if lines else f"exit status {head.returncode}"
+            raise RayError(f"--ray local: ray start exited ({why})")
+        try:
+            _probe(address, timeout=1.0)
+            return head, address
+        except RayError:
+            if time.monotonic() > deadline:
+                _stop_head(head)
+                raise RayError(f"--ray local: the Ray head did not answer within {wait_s:.0f} s "
+                               "(a machine too busy to start Ray?)") from None
+            time.sleep(0.5)
+
+
+def _stop_head(head: Any) -> None:
+    """End a :func:`_local_head` (SIGTERM: it stops its Ray processes), killing it after 60 s."""
+    import subprocess
+
+    head.terminate()
+    try:
+        head.wait(60)
+    except subprocess.TimeoutExpired:
+        head.kill()
+        head.wait()
+
+
+def _connect(ray: Any, address: str, kw: dict[str, Any], wait_s: float = PROBE_S) -> None:
+    """``ray.init(address)``, again until ``wait_s`` while a new head's raylet registers."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        try:
+            ray.init(address=address, **kw)
+            return
+        except Exception:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(1.0)
+
+
 class RayBackend(Backend):
     """The same runs as Ray tasks (one CPU each, pinned to a free core of their node) on an
     existing cluster, or on a private local instance for ``local``. Every node must run the
@@ -220,20 +287,24 @@ class RayBackend(Backend):
         # ray.init installs its own SIGTERM handler (it exits at once): keep sorl's, so that a
         # SIGTERM stops the grid as Ctrl-C does, with checkpoints and the resume line
         saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+        self._head: Any = None
         try:
             if address == "local":
                 from sorl.envs.torcs.launcher import problems
 
                 n = workers or os.cpu_count() or 1
-                ray.init(num_cpus=n, _node_ip_address="127.0.0.1",
-                         resources={} if problems() else {"torcs": 1.0}, **kw)
+                self._head, at = _local_head(n, {} if problems() else {"torcs": 1.0})
+                _connect(ray, at, kw)
             else:
                 if address != "auto":
                     _probe(address)
                 ray.init(address=address, **kw)
-        except RayError:
-            raise
-        except Exception as e:  # ConnectionError, RuntimeError from ray.init
+        except BaseException as e:
+            if self._head is not None:
+                _stop_head(self._head)
+            if isinstance(e, RayError) or not isinstance(e, Exception):
+                raise
+            # ConnectionError, RuntimeError from ray.init
             msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             raise RayError(f"--ray {address}: cannot connect ({msg})") from None
         finally:
@@ -244,7 +315,7 @@ class RayBackend(Backend):
         try:
             self._check(address, torcs)
         except BaseException:
-            ray.shutdown()
+            self.close()
             raise
         total = ray.cluster_resources()
         self.workers = workers or max(1, int(total.get("CPU", 1)))
@@ -331,3 +402,6 @@ class RayBackend(Backend):
     def close(self, cancel: bool = False) -> None:
         # an owned local instance is shut down; a cluster keeps running (this driver leaves it)
         self.ray.shutdown()
+        if self._head is not None:
+            _stop_head(self._head)
+            self._head = None
