@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import contextlib
+import logging
 import multiprocessing as mp
 import os
 import signal
@@ -282,8 +283,10 @@ class RayBackend(Backend):
         except ImportError:
             raise RayError("--ray needs Ray: pip install 'sorl[ray]' (ray[default])") from None
         self.ray = ray
+        # WARNING: Ray's INFO lines ("Connecting to existing Ray cluster ...") would surround
+        # sorl's one-line errors and the grid's log
         kw: dict[str, Any] = {"log_to_driver": False, "ignore_reinit_error": True,
-                              "include_dashboard": False}
+                              "include_dashboard": False, "logging_level": logging.WARNING}
         # ray.init installs its own SIGTERM handler (it exits at once): keep sorl's, so that a
         # SIGTERM stops the grid as Ctrl-C does, with checkpoints and the resume line
         saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
