@@ -121,7 +121,6 @@ def test_each_process_claims_a_core_of_its_own(tmp_path: Path) -> None:
     for their lifetime; the next takes another core, and with every core taken none is
     pinned."""
     import os
-    import subprocess
     import sys
 
     code = ("import os, sys; from pathlib import Path; "

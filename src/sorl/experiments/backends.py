@@ -281,7 +281,7 @@ class RayBackend(Backend):
         try:
             import ray
         except ImportError:
-            raise RayError("--ray needs Ray: pip install 'sorl[ray]' (ray[default])") from None
+            raise RayError("--ray needs Ray: pip install 'sorl[ray]'") from None
         self.ray = ray
         # WARNING: Ray's INFO lines ("Connecting to existing Ray cluster ...") would surround
         # sorl's one-line errors and the grid's log
