@@ -93,6 +93,7 @@ class ConfigLoop:
         self.env: Any = make_env(self.cfg.env, **self.cfg.env_kwargs)
         self.agent = agent_from_config(self.cfg, self.env)
         self.obs: Any = None
+        self.prepared: Any = None
         self.episodes = 0
 
     def open(self) -> None:
@@ -106,11 +107,12 @@ class ConfigLoop:
         if self.obs is None:
             self.obs, _ = env.reset(seed=self.cfg.seed + self.episodes)
             agent.begin_episode()
-        a, _ = agent.explore(self.obs)
+        a, _ = agent.explore(self.obs, self.prepared)
         nxt, r, te, tr, info = env.step(agent.to_env(a))
         nxt = np.asarray(nxt, np.float32)
         agent.observe(self.obs, a, float(r), nxt, te, tr)
-        agent.train_step(None if te or tr else nxt)  # as the trainer: the fused step
+        # as the trainer: the fused step, whose next action the next explore takes
+        self.prepared = agent.train_step(None if te or tr else nxt)
         self.obs = nxt
         if te or tr:
             agent.end_episode(te, tr, info)
@@ -127,7 +129,7 @@ class ConfigLoop:
         if self.obs is not None:
             self.agent.end_episode(False, True, {})
             self.episodes += 1
-            self.obs = None
+            self.obs = self.prepared = None
         if self.env is not None:
             self.env.close()
             self.env = None

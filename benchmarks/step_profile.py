@@ -58,14 +58,14 @@ HOOKS: list[tuple[str, str, str, str]] = [
     ("sorl.runlog", "JsonLines", "write", "logging and traces"),
     ("sorl.runlog", "Scalars", "add", "logging and traces"),
     ("sorl.runlog", "CsvLog", "write", "logging and traces"),
-    ("sorl.trainer", "_Trace", "add", "logging and traces"),
-    ("sorl.trainer", "_Trace", "save", "logging and traces"),
-    ("sorl.trainer", "_Monitor", "tick", "logging and traces"),
-    ("sorl.trainer", "_Monitor", "update", "logging and traces"),
+    ("sorl.training.traces", "Trace", "add", "logging and traces"),
+    ("sorl.training.traces", "Trace", "save", "logging and traces"),
+    ("sorl.training.monitor", "Monitor", "tick", "logging and traces"),
+    ("sorl.training.monitor", "Monitor", "update", "logging and traces"),
 ]
 #: Parts timed with everything inside them (an evaluation's steps are not training steps).
 WHOLE: list[tuple[str, str, str]] = [
-    ("sorl.trainer", "_eval", "evaluations"),
+    ("sorl.training.evaluation", "evaluate", "evaluations"),
     ("sorl.checkpoint", "save", "checkpoints"),
 ]
 RESET = "resets"
@@ -129,7 +129,9 @@ def device_shares(agent: Any, reps: int = 200) -> dict[str, float]:
     import jax
     import numpy as np
 
-    if not agent.survival:
+    from sorl.survival.step import Carry, Inputs
+
+    if getattr(agent, "step_fns", None) is None:  # not a survival agent
         return {}
     obs = np.zeros(agent.obs_dim, np.float32)
     z = np.zeros(agent.act_dim, np.float32)
@@ -139,8 +141,7 @@ def device_shares(agent: Any, reps: int = 200) -> dict[str, float]:
         return agent._explore(agent.state.actor, obs, z, z, z, False, agent.key)
 
     def so_act() -> Any:
-        return agent._so_explore(agent.state.actor, agent.dstate.params, obs, po, pa, z, z, z,
-                                 False, agent.key, agent._dkey_in())
+        return agent.step_fns.explore(agent._carry(), Inputs(obs, po, pa, z, z, z, False))[1]
 
     if not agent.labelled.size:
         return {}
@@ -154,9 +155,13 @@ def device_shares(agent: Any, reps: int = 200) -> dict[str, float]:
         st, _m, _ = agent._update(st, batch, agent.key)
         return st
 
+    # the carried keys too: the survival layer's update consumes its whole Carry
+    keys = jax.tree.map(lambda x: x.copy(), (agent.key, agent._dkey_in()))
+
     def so_upd() -> Any:
-        nonlocal st, ds
-        st, _m, _, ds, _ = agent._so_update(st, batch, agent.key, ds, *dbatch)
+        nonlocal st, ds, keys
+        c, _m, _ = agent.step_fns.update(Carry(st, ds, *keys), batch, *dbatch)
+        st, ds, keys = c.state, c.dstate, (c.key, c.dkey)
         return st
 
     t = defaultdict(float)

@@ -70,26 +70,28 @@ class SorlLoop:
         self.agent.begin_episode()
         self.rounds: list[tuple[int, float]] = []  # (steps, seconds) of each timed run
         self.fused = fused  # the trainer's step: the next action in the update's call
+        self.prepared: Any = None  # that action, for the next explore
 
     def run(self, n: int, timed: bool = True) -> None:
         import jax
         import numpy as np
 
         agent, env, obs = self.agent, self.env, np.asarray(self.obs, np.float32)
+        prepared = self.prepared
         t = time.perf_counter()
         for _ in range(n):
-            a, _ = agent.explore(obs)
+            a, _ = agent.explore(obs, prepared)
             nxt, r, te, tr, _ = env.step(agent.to_env(a))
             agent.observe(obs, a, float(r), nxt, te, tr)
             nxt = np.asarray(nxt, np.float32)
-            agent.train_step(nxt if self.fused and not (te or tr) else None)
+            prepared = agent.train_step(nxt if self.fused and not (te or tr) else None)
             obs = nxt
             if te or tr:
                 agent.end_episode(te, tr, {})
                 agent.begin_episode()
                 obs, _ = env.reset()
         jax.block_until_ready(agent.state)
-        self.obs = obs
+        self.obs, self.prepared = obs, prepared
         if timed:
             self.rounds.append((n, time.perf_counter() - t))
 

@@ -12,7 +12,7 @@ import sorl
 from sorl import checkpoint
 from sorl.cli import main
 from sorl.errors import SimulatorError
-from sorl.trainer import CKPT
+from sorl.training.records import CKPT
 
 from .conftest import SMALL
 

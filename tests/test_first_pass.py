@@ -14,7 +14,7 @@ import numpy as np
 import sorl
 from sorl import checkpoint
 from sorl.experiments import generalise as gen
-from sorl.trainer import CKPT, FIRST_PASS
+from sorl.training.records import CKPT, FIRST_PASS
 
 from .conftest import SMALL
 

@@ -1,5 +1,6 @@
 """The fused step (``train_step(next_obs)``: the update and the next exploring action in one
-compiled call) computes what the two calls compute: the same actions, bit for bit."""
+compiled call, returned for the next ``explore``) computes what the two calls compute: the same
+actions, bit for bit."""
 
 from __future__ import annotations
 
@@ -22,16 +23,17 @@ def _run(algo: str, fused: bool, steps: int = 400) -> tuple[list[np.ndarray], ob
     agent = sorl.make_agent(algo, env, seed=3, warmup_steps=50, **kw)
     obs, _ = env.reset(seed=3)
     agent.begin_episode()
-    actions, gated = [], []
+    actions, gated, prepared = [], [], None
     for _ in range(steps):
         obs = np.asarray(obs, np.float32)
-        a, g = agent.explore(obs)
+        a, g = agent.explore(obs, prepared)
         actions.append(a.copy())
         gated.append((g["fired"], g["danger"]) if g else None)
         nxt, r, te, tr, _ = env.step(agent.to_env(a))
         nxt = np.asarray(nxt, np.float32)
         agent.observe(obs, a, float(r), nxt, te, tr)
-        agent.train_step(nxt if fused and not (te or tr) else None)
+        prepared = agent.train_step(nxt if fused and not (te or tr) else None)
+        assert (prepared is not None) == (fused and agent.ready() and not (te or tr))
         obs = nxt
         if te or tr:
             agent.end_episode(te, tr, {})
@@ -59,7 +61,7 @@ def test_fused_step_is_the_same_computation(algo: str) -> None:
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
-def test_prefetch_for_another_observation_is_refused() -> None:
+def test_a_prepared_action_for_another_observation_is_refused() -> None:
     env = gym.make("InvertedPendulum-v5")
     agent = sorl.make_agent("ddpg", env, seed=0, warmup_steps=0, ddpg={"batch_size": 4})
     obs, _ = env.reset(seed=0)
@@ -68,11 +70,11 @@ def test_prefetch_for_another_observation_is_refused() -> None:
         a, _ = agent.explore(obs)
         agent.observe(obs, a, 1.0, obs, False, False)
     nxt = obs + 1
-    agent.train_step(nxt)
+    prepared = agent.train_step(nxt)
+    assert prepared is not None and prepared.obs is nxt
     with pytest.raises(RuntimeError, match="another observation"):
-        agent.explore(obs + 2)
-    agent.train_step((nxt + 1).astype(np.float64))  # the same values in another dtype
-    assert agent._prefetched is not None
-    agent.explore(nxt + 1)  # used, not refused
-    assert agent._prefetched is None
+        agent.explore(obs + 2, prepared)
+    prepared = agent.train_step((nxt + 1).astype(np.float64))  # the same values in another dtype
+    a, _ = agent.explore(nxt + 1, prepared)  # used, not refused
+    np.testing.assert_array_equal(a, np.split(np.asarray(prepared.packed), 2)[0])
     env.close()

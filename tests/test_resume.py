@@ -103,7 +103,7 @@ def test_a_stop_during_an_evaluation_redoes_it_on_resume(tmp_path: Path, monkeyp
     import pytest
 
     import sorl
-    from sorl import trainer
+    from sorl.training import evaluation
     from tests.conftest import SMALL
 
     def fresh(rd: Path) -> tuple[object, gym.Env]:
@@ -114,7 +114,7 @@ def test_a_stop_during_an_evaluation_redoes_it_on_resume(tmp_path: Path, monkeyp
 
     agent, env = fresh(tmp_path / "straight")
     sorl.train(agent, env, episodes=8, run_dir=tmp_path / "straight", progress=False)
-    real, calls = trainer._eval, []
+    real, calls = evaluation.Evaluations._evaluate, []
 
     def stop_in_the_second(*a, **kw):
         calls.append(1)
@@ -122,11 +122,11 @@ def test_a_stop_during_an_evaluation_redoes_it_on_resume(tmp_path: Path, monkeyp
             raise KeyboardInterrupt  # as a stop that lands in the evaluation's episode
         return real(*a, **kw)
 
-    monkeypatch.setattr(trainer, "_eval", stop_in_the_second)
+    monkeypatch.setattr(evaluation.Evaluations, "_evaluate", stop_in_the_second)
     agent, env = fresh(tmp_path / "stopped")
     with pytest.raises(KeyboardInterrupt):
         sorl.train(agent, env, episodes=8, run_dir=tmp_path / "stopped", progress=False)
-    monkeypatch.setattr(trainer, "_eval", real)
+    monkeypatch.setattr(evaluation.Evaluations, "_evaluate", real)
     assert len(read_jsonl(tmp_path / "stopped" / "episodes.jsonl")) == 4
     assert len(read_jsonl(tmp_path / "stopped" / "evals.jsonl")) == 1
     agent, env = fresh(tmp_path / "stopped")

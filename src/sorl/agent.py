@@ -6,8 +6,9 @@ calls so that a checkpoint can restore it exactly.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import jax
@@ -43,6 +44,32 @@ def _as_obs(obs: np.ndarray) -> np.ndarray:
     """``obs`` as float32, the same object when it already is."""
     return obs if isinstance(obs, np.ndarray) and obs.dtype == np.float32 else np.asarray(
         obs, np.float32)
+
+
+class Prepared(NamedTuple):
+    """The next step's exploring action, computed in the last update's own compiled call for
+    observation ``obs`` (:meth:`Agent.train_step`); :meth:`Agent.explore` takes it."""
+
+    obs: np.ndarray
+    packed: Any  # the device result, as the agent's explore call would return it
+
+
+class EvalPolicy:
+    """An agent's policy as an evaluation runs it: ``reset()`` when an episode starts,
+    ``act(obs)`` -> (action in the env's units, the step's gate facts), ``reward(r)`` after
+    each step. This one: the deterministic policy, no gate."""
+
+    def __init__(self, agent: Agent):
+        self.agent = agent
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+        return self.agent.act(obs, deterministic=True), {}
+
+    def reward(self, r: float) -> None:
+        pass
 
 
 class Agent:
@@ -82,28 +109,27 @@ class Agent:
         self.metrics: dict[str, Any] = {}
 
         algo = self.algo
-
         mu = jnp.asarray(self._mu)
 
-        def explore_fn(
-            params: Any,
-            obs: jax.Array,
-            noise: jax.Array,
-            pull: jax.Array,
-            rand_a: jax.Array,
-            use_rand: jax.Array,
-            key: jax.Array,
-        ) -> tuple[jax.Array, jax.Array]:
-            """[executed action (in the box), noisy action before clipping], and the new key."""
+        def explore_core(
+            params: Any, obs: jax.Array, noise: jax.Array, pull: jax.Array, rand_a: jax.Array,
+            use_rand: jax.Array, key: jax.Array,
+        ) -> tuple[jax.Array, jax.Array, jax.Array]:
+            """(exploring action in the box, the same before the clip, the new key)."""
             key, k = jax.random.split(key)
             p = algo.act(params, obs[None], k)[0]
             raw = jnp.where(use_rand, rand_a, p + pull * (mu - p) + noise)
-            return jnp.concatenate([jnp.clip(raw, -1.0, 1.0), raw]), key
+            return jnp.clip(raw, -1.0, 1.0), raw, key
 
-        def update_fn(state: Any, batch: dict, key: jax.Array) -> tuple[Any, dict, jax.Array]:
+        def update_core(state: Any, batch: dict, key: jax.Array) -> tuple[Any, dict, jax.Array]:
             key, k = jax.random.split(key)
             state, m = algo.update(state, batch, k)
             return state, m, key
+
+        def explore_fn(*args: Any) -> tuple[jax.Array, jax.Array]:
+            """[action, raw] as one vector (one device-to-host copy), and the new key."""
+            a, raw, key = explore_core(*args)
+            return jnp.concatenate([a, raw]), key
 
         def update_explore_fn(
             state: Any, batch: dict, key: jax.Array, obs: jax.Array, noise: jax.Array,
@@ -111,19 +137,17 @@ class Agent:
         ) -> tuple[Any, dict, jax.Array, jax.Array]:
             """An update, then the next step's exploring action from the updated actor: the two
             calls of a step as one program."""
-            state, m, key = update_fn(state, batch, key)
+            state, m, key = update_core(state, batch, key)
             packed, key = explore_fn(state.actor, obs, noise, pull, rand_a, use_rand, key)
             return state, m, key, packed
 
-        self.explore_fn = explore_fn
-        self.update_fn = update_fn
+        #: the pure exploring action and update that the survival layer builds on
+        self.explore_core, self.update_core = explore_core, update_core
         self._explore = jax.jit(explore_fn)
         # the old training state is dead after an update: let XLA reuse its buffers
-        self._update = donating_jit(update_fn, (0,))
+        self._update = donating_jit(update_core, (0,))
         self._update_explore = donating_jit(update_explore_fn, (0,))
         self._policy = jax.jit(lambda s, o: algo.policy(s, o[None])[0])
-        # (observation, packed result) of the next explore, computed with the last update
-        self._prefetched: tuple[np.ndarray, Any] | None = None
 
     def _make_noise(self) -> OrnsteinUhlenbeck | Gaussian | None:
         c = self.cfg.algo_config
@@ -161,19 +185,32 @@ class Agent:
         or pass a gate of your own from ``agent.new_gate()``.
         """
         if gate is not False and gate is not None:
-            if not self.survival:
-                raise ConfigError(f"gate: {self.cfg.algo} has no survival gate; use so-...")
-            if gate is True:
-                if getattr(self, "act_gate", None) is None:
-                    self.act_gate = self.new_gate()  # type: ignore[attr-defined]
-                gate = self.act_gate
-            return self.gated_policy(obs, gate)[0]  # type: ignore[attr-defined]
+            raise ConfigError(f"gate: {self.cfg.algo} has no survival gate; "
+                              f"use so-{self.cfg.algo}")  # fmt: skip
         obs = np.asarray(obs, np.float32)
         if deterministic:
             a = np.asarray(self._policy(self.state.actor, obs))
         else:
             a = self._explore_norm(obs, allow_random=False)
         return self.to_env(a)
+
+    # -- what evaluations and the loop read ----------------------------------------------------
+    #: The ways an evaluation runs this agent (:meth:`eval_policy`): ``"policy"``, the
+    #: deterministic policy; survival agents add ``"gated"``, through the survival gate.
+    eval_modes: tuple[str, ...] = ("policy",)
+
+    def eval_policy(self, mode: str = "policy") -> EvalPolicy:
+        """The policy of evaluation mode ``mode`` (one of :attr:`eval_modes`)."""
+        if mode not in self.eval_modes:
+            need = " (a survival agent, so-...)" if mode == "gated" else ""
+            raise ConfigError(f"evaluation mode {mode!r} needs another agent{need}; "
+                              f"{self.cfg.algo} has {', '.join(self.eval_modes)}")  # fmt: skip
+        return EvalPolicy(self)
+
+    def run_stats(self, totals: Mapping[str, Any]) -> dict[str, Any]:
+        """What a run's summary adds for this agent, from the loop's totals over its episodes
+        (``sorl.training.records.Progress``); nothing for a base agent."""
+        return {}
 
     # -- training ------------------------------------------------------------------------------
     def _explore_inputs(
@@ -203,38 +240,39 @@ class Agent:
             return 1.0
         return max(0.0, 1.0 - self.steps / decay)
 
-    def _take_prefetched(self, obs: np.ndarray) -> Any:
-        """The packed exploring action :meth:`train_step` computed for ``obs``, or None."""
-        pre, self._prefetched = self._prefetched, None
+    def _prepared(self, obs: np.ndarray, prepared: Prepared | None) -> Any:
+        """The packed action of ``prepared``, which must be for ``obs``; None without one."""
+        if prepared is None:
+            return None
         # equal values are the same inputs (a float64 next_obs is converted twice)
-        if pre is not None and (pre[0] is obs or np.array_equal(pre[0], obs)):
-            return pre[1]
-        if pre is not None:
-            raise RuntimeError(
-                "explore() got another observation than the next_obs given to train_step(); "
-                "pass train_step(next_obs) only the observation the next explore() acts on"
-            )
-        return None
+        if prepared.obs is obs or np.array_equal(prepared.obs, obs):
+            return prepared.packed
+        raise RuntimeError(
+            "explore() got another observation than the one train_step() prepared its action "
+            "for; pass explore() what train_step(next_obs) returned only with that next_obs"
+        )
 
-    def _explore_norm(self, obs: np.ndarray, allow_random: bool = True) -> np.ndarray:
-        packed = self._take_prefetched(obs) if allow_random else None
+    def _explore_norm(self, obs: np.ndarray, allow_random: bool = True,
+                      prepared: Prepared | None = None) -> np.ndarray:  # fmt: skip
+        packed = self._prepared(obs, prepared)
         if packed is None:
             noise, pull, rand_a, warm = self._explore_inputs(allow_random)
             packed, self.key = self._explore(
                 self.state.actor, obs, noise, pull, rand_a, warm, self.key
             )
-        v = np.asarray(packed)
-        self._raw = v[self.act_dim :]
-        return v[: self.act_dim]
+        a, self._raw = np.split(np.asarray(packed), 2)
+        return a
 
     @property
     def raw_action(self) -> np.ndarray | None:
         """The last exploring action before any clip (normalised units; noise included)."""
         return self._raw
 
-    def explore(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
-        """Exploring action (normalised) to execute, and per-step gate facts (none here)."""
-        return self._explore_norm(_as_obs(obs)), {}
+    def explore(self, obs: np.ndarray, prepared: Prepared | None = None
+                ) -> tuple[np.ndarray, dict[str, Any]]:  # fmt: skip
+        """Exploring action (normalised) to execute, and per-step gate facts (none here).
+        ``prepared``: what :meth:`train_step` returned for this ``obs``, whose action it is."""
+        return self._explore_norm(_as_obs(obs), prepared=prepared), {}
 
     def observe(
         self,
@@ -260,15 +298,17 @@ class Agent:
     def _sample(self) -> dict[str, np.ndarray]:
         return self.replay.gather(self.replay.sample_indices(self.rng, self.algo.batch_size))
 
-    def train_step(self, next_obs: np.ndarray | None = None) -> None:
+    def train_step(self, next_obs: np.ndarray | None = None) -> Prepared | None:
         """``updates_per_step`` gradient updates, once warm-up is over.
 
         ``next_obs``: the observation the next :meth:`explore` acts on, when the episode goes
-        on. Its action is then computed in the same compiled call as the (last) update: one
-        dispatch a step instead of two, the same random draws in the same order, the same
-        numbers (tests/test_fused_step.py)."""
+        on. Its action is then computed in the same compiled call as the (last) update and
+        returned, for the caller to pass to that :meth:`explore`: one dispatch a step instead
+        of two, the same random draws in the same order, the same numbers
+        (tests/test_fused_step.py). None when no action was computed."""
         if not self.ready():
-            return
+            return None
+        prepared = None
         n = self.cfg.updates_per_step
         for i in range(n):
             batch = self._sample()
@@ -278,13 +318,13 @@ class Agent:
                 self.state, self.metrics, self.key, packed = self._update_explore(
                     self.state, batch, self.key, obs, noise, pull, rand_a, warm
                 )
-                self._prefetched = (obs, packed)
+                prepared = Prepared(obs, packed)
             else:
                 self.state, self.metrics, self.key = self._update(self.state, batch, self.key)
             self.updates += 1
+        return prepared
 
     def begin_episode(self) -> None:
-        self._prefetched = None
         if self.noise is not None:
             self.noise.reset()
 

@@ -232,7 +232,8 @@ def train(
     eval_env: gym.Env | None = None,
 ) -> dict[str, Any]:
     """Train ``agent`` on ``env``; returns the run summary (also in ``RUN_DIR/summary.json``)."""
-    from sorl.trainer import CKPT, run
+    from sorl.training.loop import run
+    from sorl.training.records import CKPT
 
     changes: dict[str, Any] = {}
     if steps is not None:
@@ -294,11 +295,11 @@ def evaluate(
     """
     import numpy as np
 
-    from sorl.trainer import evaluate as run_episodes
+    from sorl.training.evaluation import evaluate as run_episodes
 
     if episodes < 1:
         raise ConfigError(f"episodes must be >= 1, got {episodes}")
-    if gate and not agent.survival:
+    if gate and "gated" not in agent.eval_modes:
         raise ConfigError(f"gate=True needs a survival agent (so-...); {agent.cfg.algo} has none")
     ev = run_episodes(agent, env, episodes, seed, 0, gate=gate, observer=observer)
     rets = [float(r) for r in ev["returns"]]

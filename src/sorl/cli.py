@@ -125,7 +125,7 @@ def _train(argv: list[str]) -> int:
     )
     ns = p.parse_args(argv)
     from sorl import api, checkpoint
-    from sorl.trainer import CKPT
+    from sorl.training.records import CKPT
 
     file = _config_file(ns.config) if ns.config else {}
     over = _overrides(ns)
@@ -182,7 +182,7 @@ def _train(argv: list[str]) -> int:
 def _died(e: Exception, run_dir: str) -> int:
     """One line on why a run stopped and how to continue it: exit 2, or 1 (and a traceback)
     for an error that is not one of sorl's own (a bug to report)."""
-    from sorl.trainer import CKPT
+    from sorl.training.records import CKPT
 
     lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
     why = lines[0] if lines else type(e).__name__
@@ -264,7 +264,7 @@ def _evaluate(argv: list[str]) -> int:
     recorder = None
     try:
         agent = api.load(ns.run_dir, env)
-        if ns.gate and not agent.survival:
+        if ns.gate and "gated" not in agent.eval_modes:
             p.error(f"--gate needs a survival agent; {cfg.algo} has no gate")
         if ns.video:
             from sorl.video import recorder_for

@@ -272,7 +272,8 @@ def read_video(path: str | Path) -> list[np.ndarray]:
 
 class EpisodeRecorder:
     """Renders ``env`` after its reset and every step, draws the overlay, and writes each frame
-    to ``writers``; the observer of :func:`sorl.trainer.evaluate` and ``sorl torcs drive``.
+    to ``writers``; the observer of :func:`sorl.training.evaluation.evaluate` and
+    ``sorl torcs drive``.
 
     ``danger`` (obs, action) -> D gives the overlay's D where the gate did not report one (an
     ungated evaluation of a survival agent). ``clip`` = (from, to) metres raced keeps only the
@@ -405,11 +406,12 @@ def replay(
     camera: str = "behind",
 ) -> dict[str, Any]:
     """Drive a traced TORCS episode again in a window, from its executed actions
-    (``trace["action"]``, as :class:`sorl.trainer` saves ``traces/*.npz``), passing the
-    overlaid frame of each step in ``steps`` = (first, last) (None: all, with the reset's) to
-    ``sink``; returns ``{"steps", "matched", "max_speed_diff"}``: whether the replay's speed
-    equalled the trace's at every step driven (TORCS is deterministic: on the lineage's setting
-    it does, bit for bit; docs/torcs.md). D and the gate's firings are the trace's."""
+    (``trace["action"]``, as :class:`sorl.training.traces.Trace` saves ``traces/*.npz``),
+    passing the overlaid frame of each step in ``steps`` = (first, last) (None: all, with the
+    reset's) to ``sink``; returns ``{"steps", "matched", "max_speed_diff"}``: whether the
+    replay's speed equalled the trace's at every step driven (TORCS is deterministic: on the
+    lineage's setting it does, bit for bit; docs/torcs.md). D and the gate's firings are the
+    trace's."""
     from sorl.envs.torcs.env import TorcsLaneKeepingEnv
 
     actions = np.asarray(trace["action"], np.float32)

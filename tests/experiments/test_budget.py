@@ -12,12 +12,12 @@ from pathlib import Path
 import pytest
 
 import sorl
-from sorl import trainer
 from sorl.cli import main
 from sorl.experiments import budget as bud
 from sorl.experiments.grid import load_grid, run_id
 from sorl.experiments.runner import run_grids
 from sorl.runlog import read_jsonl
+from sorl.training import loop, records
 from tests.experiments.conftest import MINI, pausing_grid
 from tests.experiments.pauseenv import ENV_VAR
 
@@ -101,12 +101,12 @@ def test_deadline_is_not_part_of_the_run_id() -> None:
 
 # -- the trainer stops cleanly at a deadline -----------------------------------------------------
 def _clock(monkeypatch: pytest.MonkeyPatch) -> None:
-    """``time.time()`` in the trainer counts its calls (one per episode start), so that a
+    """``time.time()`` in the training loop counts its calls (one per episode start), so that a
     deadline of k stops the run after k episodes, deterministically."""
     calls = iter(range(10_000))
     fake = types.SimpleNamespace(time=lambda: float(next(calls)),
                                  perf_counter=time.perf_counter, monotonic=time.monotonic)
-    monkeypatch.setattr(trainer, "time", fake)
+    monkeypatch.setattr(loop, "time", fake)
 
 
 def _agent(env, **kw):  # type: ignore[no-untyped-def]
@@ -133,7 +133,7 @@ def test_trainer_stops_at_the_deadline_and_resumes_exactly(
                    progress=False)
     assert s["stop_reason"] == "deadline" and s["episodes"] == 3
     assert not (rd / "summary.json").exists()  # not complete
-    assert (rd / trainer.CKPT).exists()
+    assert (rd / records.CKPT).exists()
     assert "stop_at_unix = 0.0" in (rd / "config.toml").read_text()  # session, not run
     monkeypatch.undo()
     s = sorl.train(_agent(env), env, episodes=6, run_dir=rd, resume=True, progress=False)

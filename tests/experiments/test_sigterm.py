@@ -163,17 +163,19 @@ def test_a_stop_right_after_the_compiled_update_waits_for_its_result(
                             checkpoint_every=0, checkpoint_minutes=0, tensorboard=False,
                             ddpg={"actor_hidden": (32, 32), "critic_hidden": (32, 32)})
     calls = {"n": 0}
-    for name in ("_update_explore", "_so_update_explore", "_update_so_explore"):
-        real = getattr(agent, name)
 
-        def late_stop(*a, _real=real, **k):
-            out = _real(*a, **k)
+    def late(real):  # type: ignore[no-untyped-def]
+        def late_stop(*a, **k):  # type: ignore[no-untyped-def]
+            out = real(*a, **k)
             calls["n"] += 1
             if calls["n"] == 150:
                 signal.raise_signal(signal.SIGINT)  # its handler runs before this returns
             return out
+        return late_stop
 
-        setattr(agent, name, late_stop)
+    fns = agent.step_fns
+    agent.step_fns = fns._replace(update_explore=late(fns.update_explore),
+                                  base_update_explore=late(fns.base_update_explore))
     with pytest.raises(KeyboardInterrupt):
         sorl.train(agent, env, steps=5000, run_dir=tmp_path / "run", progress=False)
     assert calls["n"] == 150  # the stop came at the end of that step's update

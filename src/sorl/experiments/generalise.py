@@ -48,7 +48,7 @@ def _episode(agent: Any, env: Any, gate: bool) -> dict[str, Any]:
 def policy_checkpoint(run_dir: Path) -> Path:
     """The checkpoint of the policy that converged: the first passing evaluation's; the final
     one for a run trained before that was kept (its final policy passed its confirmation)."""
-    from sorl.trainer import CKPT, FIRST_PASS
+    from sorl.training.records import CKPT, FIRST_PASS
 
     first = run_dir / FIRST_PASS
     try:
@@ -82,9 +82,9 @@ def evaluate_run(run_dir: Path, tracks: tuple[str, ...] = TRACKS) -> dict[str, A
         kwargs = {**cfg.env_kwargs, "track": t}
         env = make_env(cfg.env, **kwargs)
         try:
-            row: dict[str, Any] = {"track": t, "policy": _episode(agent, env, gate=False)}
-            if agent.survival:
-                row["gated"] = _episode(agent, env, gate=True)
+            row: dict[str, Any] = {"track": t}
+            for mode in agent.eval_modes:  # "policy", and "gated" for SO agents
+                row[mode] = _episode(agent, env, gate=mode == "gated")
         finally:
             env.close()
         ref = reference_return(cfg.env, REFERENCE_KMH, **kwargs)
@@ -103,7 +103,7 @@ def evaluate_run(run_dir: Path, tracks: tuple[str, ...] = TRACKS) -> dict[str, A
         "tracks": rows,
         "survived_fraction": sum(r["policy"]["survived"] for r in rows) / n,
     }
-    if agent.survival:
+    if "gated" in agent.eval_modes:
         out["survived_fraction_gated"] = sum(r["gated"]["survived"] for r in rows) / n
     write_bytes_atomic(run_dir / FILE, (json.dumps(out, indent=2) + "\n").encode())
     return out

@@ -1,7 +1,8 @@
 """Per-run metrics, as pure functions of a run's episode and evaluation records.
 
-The records are those of ``episodes.jsonl`` and ``evals.jsonl`` (see :mod:`sorl.trainer`). Each
-definition is written once here and explained in ``docs/metrics.md``.
+The records are those of ``episodes.jsonl`` and ``evals.jsonl`` (see
+:mod:`sorl.training.records`). Each definition is written once here and explained in
+``docs/metrics.md``.
 """
 
 from __future__ import annotations

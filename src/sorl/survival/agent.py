@@ -9,6 +9,7 @@ its pairs are labelled with f_d(i, n) and D is trained on them by supervised lea
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -16,14 +17,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sorl.agent import Agent, _as_obs
+from sorl.agent import Agent, EvalPolicy, Prepared, _as_obs
 from sorl.config import TrainConfig
 from sorl.errors import CheckpointError
 from sorl.replay import DeviceRows, LabelledBuffer
 from sorl.survival import avoid as avoidance
 from sorl.survival import danger, labels
 from sorl.survival.gate import Gate
-from sorl.xla import donating_jit
+from sorl.survival.step import Carry, Inputs, StepOut, make_step
 
 
 def _head_tail(d: list[float]) -> tuple[float | None, float | None]:
@@ -32,6 +33,22 @@ def _head_tail(d: list[float]) -> tuple[float | None, float | None]:
         return None, None
     cut = int(0.8 * len(d))
     return float(np.mean(d[:cut])), float(np.mean(d[cut:]))
+
+
+class GatedPolicy(EvalPolicy):
+    """The deterministic policy through a survival gate of its own (an evaluation's)."""
+
+    agent: SurvivalAgent
+
+    def reset(self) -> None:
+        self.gate = self.agent.new_gate()
+
+    def act(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+        a, fired, d = self.agent.gated_policy(obs, self.gate)
+        return a, {"danger": d, "fired": fired}
+
+    def reward(self, r: float) -> None:
+        self.gate.reward(r)
 
 
 class SurvivalAgent(Agent):
@@ -76,118 +93,20 @@ class SurvivalAgent(Agent):
         self._ep_fired = 0
         self._ep_d: list[float] = []
 
-        predict = self.danger.predict
-        explore_fn = self.explore_fn
-        update_fn = self.update_fn
-        dupdate = self.danger.update
-        policy = self.algo.policy
-        k_cand, sigma = sc.min_danger_candidates, sc.min_danger_sigma
-        # Only what the configured gate and avoidance read is computed: a step's cost matters.
-        need_prop = sc.gate_on == "proposed"
-        need_prev = not need_prop
-        need_min = sc.avoid == "min-danger" and avoid is None
         # Only min-danger avoidance draws from D's key: for the others the compiled calls take
-        # None in its place (a key in and out would cost a step a copy and two transfers).
-        self._draws = need_min
-        split = self.drows.split
+        # None in its place (Carry.dkey).
+        self._draws = sc.avoid == "min-danger" and avoid is None
+        self.step_fns = make_step(sc, self.algo, self.danger, self.drows.split, self.explore_core,
+                                  self.update_core, user_avoid=avoid is not None)  # fmt: skip
 
-        def draw(dkey: Any) -> tuple[Any, Any]:
-            """(the stream's next key, the min-danger candidates' key). Only min-danger avoidance
-            draws from this stream: for the others it stays put, as a split nobody reads would
-            cost every step a dozen compiled kernels (threefry's rounds)."""
-            if need_min:
-                nxt, kc = jax.random.split(dkey)
-                return nxt, kc
-            return dkey, dkey
+    # -- the carried state -------------------------------------------------------------------
+    def _carry(self) -> Carry:
+        return Carry(self.state, self.dstate, self.key, self._dkey_in())
 
-        def dupdate_at(ds: Any, rows: jax.Array, idx: jax.Array) -> tuple[Any, jax.Array]:
-            """D's update on its labelled pairs at ``idx``, gathered on the device."""
-            return dupdate(ds, split(rows, idx))
-
-        def rate(
-            dparams: Any,
-            obs: jax.Array,
-            a: jax.Array,
-            prev_obs: jax.Array,
-            prev_act: jax.Array,
-            kc: jax.Array,
-        ) -> jax.Array:
-            """[min-danger candidate, D of the previous pair, D of the proposal] in one vector:
-            with the action, one device-to-host copy per step instead of four."""
-            d_prev = (
-                predict(dparams, prev_obs[None], prev_act[None])[0] if need_prev else jnp.float32(0)
-            )
-            d_prop = predict(dparams, obs[None], a[None])[0] if need_prop else jnp.float32(0)
-            a_min = (
-                avoidance.min_danger(lambda o, c: predict(dparams, o, c), obs, a, kc, k_cand, sigma)
-                if need_min
-                else a
-            )
-            return jnp.concatenate([a_min, d_prev[None], d_prop[None]])
-
-        def so_explore(
-            params: Any,
-            dparams: Any,
-            obs: jax.Array,
-            prev_obs: jax.Array,
-            prev_act: jax.Array,
-            noise: jax.Array,
-            pull: jax.Array,
-            rand_a: jax.Array,
-            use_rand: jax.Array,
-            key: jax.Array,
-            dkey: jax.Array,
-        ) -> tuple[jax.Array, jax.Array, jax.Array]:
-            packed, key = explore_fn(params, obs, noise, pull, rand_a, use_rand, key)
-            dkey, kc = draw(dkey)
-            rated = rate(dparams, obs, packed[: self.act_dim], prev_obs, prev_act, kc)
-            return jnp.concatenate([packed, rated]), key, dkey
-
-        def so_policy(
-            params: Any,
-            dparams: Any,
-            obs: jax.Array,
-            prev_obs: jax.Array,
-            prev_act: jax.Array,
-            dkey: jax.Array,
-        ) -> tuple[jax.Array, jax.Array]:
-            a = policy(params, obs[None])[0]
-            dkey, kc = draw(dkey)
-            return jnp.concatenate([a, a, rate(dparams, obs, a, prev_obs, prev_act, kc)]), dkey
-
-        def so_update(
-            state: Any, batch: dict, key: jax.Array, ds: Any, rows: jax.Array, idx: jax.Array
-        ) -> tuple[Any, ...]:
-            state, m, key = update_fn(state, batch, key)
-            ds, dl = dupdate_at(ds, rows, idx)
-            return state, m, key, ds, dl
-
-        def so_update_explore(
-            state: Any, batch: dict, key: jax.Array, ds: Any, rows: jax.Array, idx: jax.Array,
-            explore_args: tuple, dkey: Any,
-        ) -> tuple[Any, ...]:
-            """Both updates, then the next step's exploring action and ratings from the updated
-            networks: the two calls of a step as one program."""
-            state, m, key, ds, dl = so_update(state, batch, key, ds, rows, idx)
-            packed, key, dkey = so_explore(state.actor, ds.params, *explore_args, key, dkey)
-            return state, m, key, ds, dl, packed, dkey
-
-        def update_so_explore(
-            state: Any, batch: dict, key: jax.Array, dparams: Any, explore_args: tuple,
-            dkey: jax.Array,
-        ) -> tuple[Any, ...]:
-            """The base update (no labels for D yet), then the next step's exploring action."""
-            state, m, key = update_fn(state, batch, key)
-            packed, key, dkey = so_explore(state.actor, dparams, *explore_args, key, dkey)
-            return state, m, key, packed, dkey
-
-        self._so_explore = jax.jit(so_explore)
-        self._so_policy = jax.jit(so_policy)
-        self._so_update = donating_jit(so_update, (0, 3))
-        self._so_update_explore = donating_jit(so_update_explore, (0, 3))
-        self._update_so_explore = donating_jit(update_so_explore, (0,))
-        self._d_update = donating_jit(dupdate_at, (0,))
-        self._predict = jax.jit(predict)
+    def _keep(self, c: Carry) -> None:
+        """Take a call's carried state (the one passed in is consumed)."""
+        self.state, self.dstate, self.key = c.state, c.dstate, c.key
+        self._dkey_out(c.dkey)
 
     def _dkey_in(self) -> jax.Array | None:
         """D's key as the compiled calls take it: None where nothing draws from it."""
@@ -205,57 +124,71 @@ class SurvivalAgent(Agent):
         """A gate with an empty memory (an evaluation's own)."""
         return Gate(self.cfg.survival, self.obs_dim, self.act_dim)
 
-    def _through_gate(self, packed: Any, obs: np.ndarray, gate: Gate) -> tuple[
-        np.ndarray, np.ndarray, bool, float
+    def _through_gate(self, out: StepOut, obs: np.ndarray, gate: Gate) -> tuple[
+        np.ndarray, bool, float
     ]:
-        """(executed, proposed, fired, d) from one packed device result; updates ``gate``."""
-        v, k = np.asarray(packed), self.act_dim
-        a, raw, a_min = v[:k], v[k : 2 * k], v[2 * k : 3 * k]
-        fired, d = gate.decide(float(v[3 * k]), float(v[3 * k + 1]), self.gate_ready())
-        gate.remember(obs, a)
-        return (self.avoid_fn(a, raw, a_min) if fired else a), a, fired, d
+        """(executed, fired, d) of one step; updates ``gate``."""
+        fired, d = gate.decide(out.d_prev, out.d_prop, self.gate_ready())
+        gate.remember(obs, out.action)
+        return (self.avoid_fn(out.action, out.raw, out.a_min) if fired else out.action), fired, d
 
-    def _explore_args(self, obs: np.ndarray) -> tuple[Any, ...]:
-        """so_explore's inputs after the networks' parameters and before the keys."""
+    def _inputs(self, obs: np.ndarray) -> Inputs:
         noise, pull, rand_a, warm = self._explore_inputs()
         po, pa = self.gate.previous()
-        return obs, po, pa, noise, pull, rand_a, warm
+        return Inputs(obs, po, pa, noise, pull, rand_a, warm)
 
-    def explore(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+    def explore(self, obs: np.ndarray, prepared: Prepared | None = None
+                ) -> tuple[np.ndarray, dict[str, Any]]:  # fmt: skip
         obs = _as_obs(obs)
-        packed = self._take_prefetched(obs)
+        packed = self._prepared(obs, prepared)
         if packed is None:
-            packed, self.key, dkey = self._so_explore(
-                self.state.actor, self.dstate.params, *self._explore_args(obs), self.key,
-                self._dkey_in(),
-            )
-            self._dkey_out(dkey)
-        v = np.asarray(packed)  # the step's one device-to-host copy
-        self._raw = v[self.act_dim : 2 * self.act_dim]
-        executed, self._proposed, fired, d = self._through_gate(v, obs, self.gate)
+            c, packed = self.step_fns.explore(self._carry(), self._inputs(obs))
+            self._keep(c)
+        out = StepOut.unpack(packed, self.act_dim)  # the step's one device-to-host copy
+        self._raw, self._proposed = out.raw, out.action
+        executed, fired, d = self._through_gate(out, obs, self.gate)
         self._fired_now = fired
         self._ep_fired += fired
         if math.isfinite(d):  # a Python float: no NumPy call per step
             self._ep_d.append(d)
         return executed, {"fired": fired, "danger": d, "proposed": self._proposed}
 
+    def act(self, obs: np.ndarray, deterministic: bool = True, gate: Any = False) -> np.ndarray:
+        if gate is False or gate is None:
+            return super().act(obs, deterministic)
+        if gate is True:
+            if getattr(self, "act_gate", None) is None:
+                self.act_gate = self.new_gate()
+            gate = self.act_gate
+        return self.gated_policy(obs, gate)[0]
+
+    act.__doc__ = Agent.act.__doc__
+    eval_modes = ("policy", "gated")
+
+    def eval_policy(self, mode: str = "policy") -> EvalPolicy:
+        return GatedPolicy(self) if mode == "gated" else super().eval_policy(mode)
+
+    def run_stats(self, totals: Mapping[str, Any]) -> dict[str, Any]:
+        """How often the gate fired over the run, in how many episodes, and the mean D."""
+        n = totals["danger_episodes"]
+        return {"gate_activations": totals["gate_total"],
+                "gate_episodes": totals["gate_episodes"],
+                "mean_danger": round(totals["danger_sum"] / n, 4) if n else None}  # fmt: skip
+
     def gated_policy(self, obs: np.ndarray, gate: Gate) -> tuple[np.ndarray, bool, float]:
         """Deterministic action through ``gate``, in environment units (the caller passes each
         reward to ``gate.reward``)."""
         obs = np.asarray(obs, np.float32)
-        po, pa = gate.previous()
-        packed, dkey = self._so_policy(
-            self.state.actor, self.dstate.params, obs, po, pa, self._dkey_in()
-        )
-        self._dkey_out(dkey)
-        executed, _, fired, d = self._through_gate(packed, obs, gate)
+        c, packed = self.step_fns.policy(self._carry(), obs, *gate.previous())
+        self._keep(c)
+        executed, fired, d = self._through_gate(StepOut.unpack(packed, self.act_dim), obs, gate)
         return self.to_env(executed), fired, d
 
     def danger_of(self, obs: np.ndarray, act: np.ndarray) -> np.ndarray:
         """D(s, a) for batches of observations and environment-unit actions."""
         obs = np.atleast_2d(np.asarray(obs, np.float32))
         a = np.atleast_2d(self.to_norm(act))
-        return np.asarray(self._predict(self.dstate.params, obs, a))
+        return np.asarray(self.step_fns.predict(self.dstate.params, obs, a))
 
     # -- learning ------------------------------------------------------------------------------
     def _pair_action(self, executed: np.ndarray) -> np.ndarray:
@@ -289,49 +222,49 @@ class SurvivalAgent(Agent):
         idx = self.drng.integers(0, self.labelled.size, self.cfg.survival.batch_size)
         return self.drows.rows, idx.astype(np.int32)
 
-    def train_step(self, next_obs: np.ndarray | None = None) -> None:
+    def train_step(self, next_obs: np.ndarray | None = None) -> Prepared | None:
         """The base update(s) with D's, as :meth:`Agent.train_step`; ``next_obs`` fuses the next
         step's exploring action into the call when that call is the step's only one
         (``updates_per_step`` and ``survival.updates_per_step`` 1, the defaults)."""
+        fns = self.step_fns
         d_ready = self.labelled.size > 0
         if not self.ready():
             if d_ready:
                 for _ in range(self.cfg.survival.updates_per_step):
-                    self.dstate, self._dloss = self._d_update(self.dstate, *self._dbatch())
-            return
+                    c, self._dloss = fns.d_update(self._carry(), *self._dbatch())
+                    self._keep(c)
+            return None
         single = self.cfg.updates_per_step == 1 and self.cfg.survival.updates_per_step == 1
         if next_obs is not None and single:
-            self._fused_step(next_obs, d_ready)
-            return
+            return self._fused_step(next_obs, d_ready)
         for _ in range(self.cfg.updates_per_step):
             batch = self._sample()
             if d_ready:
-                self.state, self.metrics, self.key, self.dstate, self._dloss = self._so_update(
-                    self.state, batch, self.key, self.dstate, *self._dbatch()
-                )
+                c, self.metrics, self._dloss = fns.update(self._carry(), batch, *self._dbatch())
             else:
-                self.state, self.metrics, self.key = self._update(self.state, batch, self.key)
+                c, self.metrics = fns.base_update(self._carry(), batch)
+            self._keep(c)
             self.updates += 1
         for _ in range(self.cfg.survival.updates_per_step - 1):
             if d_ready:
-                self.dstate, self._dloss = self._d_update(self.dstate, *self._dbatch())
+                c, self._dloss = fns.d_update(self._carry(), *self._dbatch())
+                self._keep(c)
+        return None
 
-    def _fused_step(self, next_obs: np.ndarray, d_ready: bool) -> None:
+    def _fused_step(self, next_obs: np.ndarray, d_ready: bool) -> Prepared:
         # the base generator's draws in the unfused step's order: replay indices, then the next
         # step's noise (D's batch comes from its own generator)
         batch = self._sample()
         obs = _as_obs(next_obs)
-        args = self._explore_args(obs)
+        x = self._inputs(obs)
         if d_ready:
-            (self.state, self.metrics, self.key, self.dstate, self._dloss, packed,
-             dkey) = self._so_update_explore(self.state, batch, self.key, self.dstate,
-                                             *self._dbatch(), args, self._dkey_in())
+            c, self.metrics, self._dloss, packed = self.step_fns.update_explore(
+                self._carry(), batch, *self._dbatch(), x)
         else:
-            self.state, self.metrics, self.key, packed, dkey = self._update_so_explore(
-                self.state, batch, self.key, self.dstate.params, args, self._dkey_in())
-        self._dkey_out(dkey)
-        self._prefetched = (obs, packed)
+            c, self.metrics, packed = self.step_fns.base_update_explore(self._carry(), batch, x)
+        self._keep(c)
         self.updates += 1
+        return Prepared(obs, packed)
 
     def begin_episode(self) -> None:
         super().begin_episode()

@@ -1,0 +1,111 @@
+"""One training episode and one evaluation's episodes: environment <-> agent, step by step."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from sorl import interrupt
+from sorl.agent import Agent
+from sorl.diagnostics import SATURATED, saturation
+from sorl.errors import EnvError
+from sorl.training.records import Progress
+from sorl.training.traces import Traces
+
+
+def episode_seed(seed: int, episode: int, stream: int = 0) -> int:
+    """Reset seed of an episode: a function of (seed, episode), so a resumed run sees the same."""
+    return int(np.random.SeedSequence([seed, stream, episode]).generate_state(1)[0])
+
+
+def check_obs(obs: Any, where: str) -> np.ndarray:
+    o = np.asarray(obs, np.float32)
+    if not np.all(np.isfinite(o)):
+        raise EnvError(
+            f"observation has NaN or inf {where}; fix the environment or wrap it with "
+            "a sanitising observation wrapper"
+        )
+    return o
+
+
+def train_episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress, traces: Traces,
+                  tick: Callable[[Progress], None] | None = None) -> dict[str, Any]:
+    """One exploring episode from ``prog``'s counters, which it advances step by step; its
+    episode-log record (``{"interrupted": True}`` after a stop, the agent's episode closed).
+    ``tick(prog)`` is called every 256 steps."""
+    obs, _ = env.reset(seed=episode_seed(cfg.seed, prog.episode))
+    obs = check_obs(obs, "after reset")
+    agent.begin_episode()
+    ret, n = 0.0, 0
+    term = trunc = False
+    info: dict[str, Any] = {}
+    trace = traces.for_episode(prog.episode)
+    sat = np.zeros(agent.act_dim, np.int64)
+    top = np.zeros(agent.act_dim, np.int64)  # at the upper edge: full throttle, full brake
+    prepared = None  # this step's action, when the last step's update call computed it
+    try:
+        while True:
+            a, g = agent.explore(obs, prepared)
+            raw = agent.raw_action
+            if raw is not None:
+                sat += np.abs(raw) >= SATURATED  # the actor's tanh at the box's edge
+                top += raw >= SATURATED
+            executed = agent.to_env(a)
+            next_obs, r, term, trunc, info = env.step(executed)
+            if trace is not None:
+                p = g.get("proposed")
+                trace.add(float(r), g, info, executed, executed if p is None else agent.to_env(p))
+            next_obs = check_obs(next_obs, f"at step {prog.step}")
+            agent.observe(obs, a, float(r), next_obs, bool(term), bool(trunc))
+            last = term or trunc or (cfg.steps and prog.step + 1 >= cfg.steps)
+            # the next action in the update's call when there is a next step; not split by a
+            # stop, which would leave the agent's donated state deleted
+            with interrupt.atomic():
+                prepared = agent.train_step(None if last else next_obs)
+            ret += float(r)
+            n += 1
+            prog.step += 1
+            obs = next_obs
+            interrupt.check()
+            if tick is not None and not prog.step & 255:
+                tick(prog)  # a status line is due even within a long episode
+            if last:
+                break
+    except KeyboardInterrupt:
+        agent.end_episode(False, False, {"sim_failure": "interrupted"})
+        return {"interrupted": True}
+    except Exception:
+        # Closed like an interrupted episode, so that the checkpoint written on the way out
+        # holds a consistent agent.
+        agent.end_episode(False, False, {"sim_failure": "error"})
+        raise
+    stats = agent.end_episode(bool(term), bool(trunc), info)
+    traces.save_episode(trace, prog.episode)
+    rec: dict[str, Any] = {
+        "episode": prog.episode,
+        "step": prog.step,
+        "return": ret,
+        "length": n,
+        "terminated": bool(term),
+        "truncated": bool(trunc),
+    }
+    if info.get("termination") is not None:
+        rec["termination"] = info["termination"]
+    if info.get("sim_failure"):
+        rec["sim_failure"] = str(info["sim_failure"])
+    rec["saturated"] = saturation(sat, n)
+    rec["saturated_high"] = saturation(top, n)
+    # where the episode ended, where the env says (TORCS: distance raced, and the track
+    # coordinate: distance from the start line)
+    if "distance" in info:
+        rec["end_distance"] = round(float(info["distance"]), 2)
+    s = info.get("sensors") or {}
+    if "distFromStart" in s:
+        rec["end_from_start"] = round(float(s["distFromStart"]), 2)
+    rec.update(stats)
+    return rec
+
+

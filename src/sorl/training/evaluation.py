@@ -1,0 +1,201 @@
+"""Evaluations: noise-free episodes (and, for SO agents, episodes through the gate), their
+record in ``evals.jsonl``, and the convergence rule that may end the run."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from sorl.agent import Agent
+from sorl.config import to_dict
+from sorl.diagnostics import SATURATED, digest, exploration_end_step, frozen_since, saturation
+from sorl.runlog import JsonLines, Scalars
+from sorl.training.episodes import check_obs, episode_seed
+from sorl.training.records import Progress
+from sorl.training.traces import Trace, Traces
+
+
+def evaluate(
+    agent: Agent,
+    env: gym.Env,
+    episodes: int,
+    seed: int,
+    index: int,
+    gate: bool = False,
+    marks: tuple[int, ...] = (),
+    trace: bool = False,
+    observer: Any = None,
+) -> dict[str, Any]:
+    """Deterministic episodes without noise (and, with ``gate``, through the survival gate).
+
+    Besides the means it returns ``digest`` (a hash of every executed action: equal digests are
+    the same drive), ``saturated`` (per action component, the fraction of steps whose policy
+    output was at the box's edge; ``saturated_high``: at its upper edge), ``distance``
+    (distance raced, where the env reports it), per step of ``marks`` the return and survival up
+    to that step (``return_at``, ``survived_at``), and with ``trace`` the first episode's
+    per-step ``trace``. ``observer`` (e.g. :class:`sorl.video.EpisodeRecorder`) is told of
+    every reset (``reset(k, obs, info)``) and step (``step(obs, action, reward, info, gate)``,
+    ``gate`` with the gate's ``danger`` and ``fired``, empty when ungated)."""
+    rets, lens, survived, fired, dists = [], [], [], [], []
+    failures: list[str] = []  # sim_failure of the episodes the simulator cut short
+    actions: list[np.ndarray] = []
+    sat = np.zeros(agent.act_dim, np.int64)
+    top = np.zeros(agent.act_dim, np.int64)
+    at: dict[int, list[float]] = {m: [] for m in marks}
+    alive_at: dict[int, list[bool]] = {m: [] for m in marks}
+    tr: Trace | None = None
+    policy = agent.eval_policy("gated" if gate else "policy")
+    for k in range(episodes):
+        obs, info = env.reset(seed=episode_seed(seed, index * 1000 + k, stream=1))
+        if observer is not None:
+            observer.reset(k, obs, info)
+        policy.reset()
+        t = Trace() if trace and k == 0 else None
+        ret, n, f = 0.0, 0, 0
+        partial: dict[int, float] = {}
+        while True:
+            obs = check_obs(obs, "during evaluation")
+            a, gi = policy.act(obs)
+            f += gi.get("fired", False)
+            na = agent.to_norm(a)
+            sat += np.abs(na) >= SATURATED
+            top += na >= SATURATED
+            actions.append(a)
+            prev = obs
+            obs, r, term, trunc, info = env.step(a)
+            if observer is not None:
+                observer.step(prev, a, float(r), info, gi)
+            policy.reward(float(r))
+            if t is not None:
+                t.add(float(r), gi, info, a, a)
+            ret += float(r)
+            n += 1
+            if n in at:
+                partial[n] = ret
+            if term or trunc:
+                break
+        failed = bool(info.get("sim_failure"))
+        for m in marks:
+            # alive at step m: past it, or at it without having crashed on it
+            alive_at[m].append(not failed and (n > m or (n == m and not term)))
+            at[m].append(partial.get(m, ret))
+        rets.append(ret)
+        lens.append(n)
+        survived.append(bool(trunc and not term and not failed))
+        if failed:
+            failures.append(str(info["sim_failure"]))
+        if "distance" in info:
+            dists.append(float(info["distance"]))
+        fired.append(f)
+        tr = tr or t
+    out: dict[str, Any] = {
+        "return": float(np.mean(rets)),
+        "length": float(np.mean(lens)),
+        "survived": float(np.mean(survived)),
+        "gate_activations": float(np.mean(fired)),
+        "returns": rets,
+        "sim_failures": failures,
+        "digest": digest(actions),
+        "saturated": saturation(sat, int(sum(lens))),
+        "saturated_high": saturation(top, int(sum(lens))),
+    }
+    if dists:
+        out["distance"] = round(float(np.mean(dists)), 2)
+    if marks:
+        out["return_at"] = {str(m): float(np.mean(v)) for m, v in at.items()}
+        out["survived_at"] = {str(m): float(np.mean(v)) for m, v in alive_at.items()}
+    if tr is not None:
+        out["trace"] = tr
+    return out
+
+
+class Evaluations:
+    """The loop's evaluation hook: an evaluation every ``eval_every`` episodes (and, for SO
+    agents, one through the gate), logged, traced and scored by the convergence rule; the
+    frozen mark follows it. ``rows``: the evaluation log so far (a resumed run's)."""
+
+    def __init__(self, agent: Agent, env: gym.Env, prog: Progress, log: JsonLines,
+                 scalars: Scalars, traces: Traces, on_first_pass: Callable[[], None],
+                 rows: list[dict[str, Any]]):  # fmt: skip
+        self.agent, self.env, self.cfg, self.prog = agent, env, agent.cfg, prog
+        self.log, self.scalars, self.traces = log, scalars, traces
+        self.on_first_pass = on_first_pass
+        # what the frozen mark is computed from (the log, as cut back to the checkpoint)
+        self.rows = rows
+        self.explore_end = exploration_end_step(to_dict(self.cfg))
+
+    def due(self) -> bool:
+        return bool(self.cfg.eval_every) and self.prog.episode % self.cfg.eval_every == 0
+
+    def __call__(self) -> dict[str, Any]:
+        prog = self.prog
+        prog.eval_pending = True
+        ev = self._evaluate()
+        prog.eval_pending = False
+        prog.frozen_episode = frozen_since(self.rows, self.cfg.frozen_evals, self.explore_end)
+        # the ungated evaluation's gate_activations is 0 by construction
+        prog.last_eval = {k: v for k, v in ev.items() if k in (
+            "return", "length", "survived", "return_gated", "gate_activations_gated")}
+        if prog.first_pass_episode == prog.episode:
+            self.on_first_pass()  # the agent as it passed: first-pass.pkl
+        return ev
+
+    def _evaluate(self) -> dict[str, Any]:
+        agent, cfg, prog = self.agent, self.cfg, self.prog
+        ev = evaluate(agent, self.env, cfg.eval_episodes, cfg.seed, prog.evals,
+                      marks=cfg.eval_marks, trace=self.traces.evaluations)  # fmt: skip
+        rec: dict[str, Any] = {
+            "eval": prog.evals, "episode": prog.episode, "step": prog.step,
+            "eval_return": ev["return"], "eval_length": ev["length"],
+            "eval_survived": ev["survived"], "eval_digest": ev["digest"],
+            "eval_saturated": ev["saturated"], "eval_saturated_high": ev["saturated_high"],
+        }  # fmt: skip
+        if "distance" in ev:
+            rec["eval_distance"] = ev["distance"]
+        if "return_at" in ev:
+            rec["eval_return_at"] = ev["return_at"]
+            rec["eval_survived_at"] = ev["survived_at"]
+        trace = ev.pop("trace", None)
+        if prog.best_eval is None or ev["return"] > prog.best_eval:
+            prog.best_eval = ev["return"]
+            self.traces.save_best_eval(trace)
+        failures = list(ev["sim_failures"])
+        gated = "gated" in agent.eval_modes
+        if gated:
+            evg = evaluate(agent, self.env, cfg.eval_episodes, cfg.seed, prog.evals, gate=True)
+            rec.update({"eval_return_gated": evg["return"], "eval_length_gated": evg["length"],
+                        "eval_survived_gated": evg["survived"],
+                        "eval_gate_activations": evg["gate_activations"]})  # fmt: skip
+            failures += evg["sim_failures"]
+            ev = {**ev, "return_gated": evg["return"],
+                  "gate_activations_gated": evg["gate_activations"]}
+        if failures:
+            # A partial return is not the agent's: readers must be able to drop this evaluation.
+            rec["sim_failure"] = ",".join(failures)
+        prog.evals += 1
+        prog.eval_lines += 1
+        self.log.write(rec)
+        self.rows.append(rec)
+        self.scalars.add("eval/return", ev["return"], prog.step)
+        self.scalars.add("eval/survived", ev["survived"], prog.step)
+        self.scalars.add("eval/distance", rec.get("eval_distance"), prog.step)
+        if gated:
+            self.scalars.add("eval/return_gated", rec["eval_return_gated"], prog.step)
+            self.scalars.add("eval/gate_activations", rec["eval_gate_activations"], prog.step)
+        if cfg.stop_after_evals:
+            self._score(ev["return"] >= cfg.stop_return and ev["survived"] >= 1.0
+                        and not failures)  # fmt: skip
+        return ev
+
+    def _score(self, passed: bool) -> None:
+        """The convergence rule: ``stop_after_evals`` passing evaluations in a row; the first
+        pass is the run's convergence point (docs/metrics.md)."""
+        prog = self.prog
+        prog.good_evals = prog.good_evals + 1 if passed else 0
+        if passed and prog.first_pass_episode is None:
+            prog.first_pass_episode = prog.episode
+        if prog.good_evals >= self.cfg.stop_after_evals:
+            prog.done, prog.stop_reason = True, "converged"

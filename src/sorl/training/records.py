@@ -1,0 +1,92 @@
+"""A run directory's files, by name, and the trainer's counters that its checkpoints carry.
+
+Every module that reads or writes a run directory takes the names from here::
+
+    RUN/config.toml             the run's config (no session deadline)
+    RUN/episodes.jsonl          one record per training episode
+    RUN/evals.jsonl             one record per evaluation
+    RUN/progress.csv            one row per episode, for spreadsheets
+    RUN/checkpoints/latest.pkl  agent, replay, RNGs and Progress: an exact resume
+    RUN/checkpoints/first-pass.pkl  the agent at its first passing evaluation
+    RUN/traces/*.npz            per-step traces (episode-NNNNNN.npz, eval-best.npz)
+    RUN/tb/                     TensorBoard scalars, when asked for
+    RUN/summary.json            written last: the run is complete
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+from sorl.runlog import read_jsonl
+
+CONFIG = Path("config.toml")
+EPISODES = Path("episodes.jsonl")
+EVALS = Path("evals.jsonl")
+PROGRESS_CSV = Path("progress.csv")
+SUMMARY = Path("summary.json")
+TENSORBOARD = Path("tb")
+CHECKPOINTS = Path("checkpoints")
+CKPT = CHECKPOINTS / "latest.pkl"
+#: The agent at its first passing evaluation (the metric's convergence point), kept apart from
+#: CKPT because a run that passes once and then fails trains on: its policy that converged is
+#: this one, and the generalisation evaluation needs it.
+FIRST_PASS = CHECKPOINTS / "first-pass.pkl"
+TRACES = Path("traces")
+#: The trace of the run's best (ungated) evaluation so far, kept when the run traces episodes.
+BEST_EVAL_TRACE = TRACES / "eval-best.npz"
+
+
+def episode_trace(episode: int) -> Path:
+    """The trace file of training episode ``episode``."""
+    return TRACES / f"episode-{episode:06d}.npz"
+
+
+#: stop_reason of a run stopped at ``stop_at_unix``: checkpointed, no summary.json, resumable.
+DEADLINE = "deadline"
+
+
+@dataclasses.dataclass
+class Progress:
+    """Trainer counters saved with every checkpoint."""
+
+    episode: int = 0
+    step: int = 0
+    evals: int = 0
+    good_evals: int = 0
+    eval_lines: int = 0
+    wall_s: float = 0.0
+    done: bool = False
+    stop_reason: str = ""
+    # The last evaluation (without per-episode returns): a resumed run's summary keeps it.
+    last_eval: dict[str, Any] | None = None
+    # Training episodes before the first evaluation that counted toward stop_after_evals.
+    first_pass_episode: int | None = None
+    # The survival layer's signal over the whole run, for the summary and the status lines.
+    gate_total: int = 0
+    gate_episodes: int = 0
+    danger_sum: float = 0.0
+    danger_episodes: int = 0
+    # The best ungated evaluation return so far (its trace is BEST_EVAL_TRACE).
+    best_eval: float | None = None
+    # Training episode since which the evaluations repeat one trajectory after exploration
+    # ended (sorl.diagnostics.frozen_since), or None.
+    frozen_episode: int | None = None
+    # A stop (Ctrl-C, SIGTERM) came during the evaluation due after episode ``episode``: a
+    # resumed run does that evaluation first, as a run never stopped did.
+    eval_pending: bool = False
+
+
+def last_eval_from_log(path: Path) -> dict[str, Any] | None:
+    """The last evaluation of a run whose checkpoint predates ``Progress.last_eval``."""
+    rows = read_jsonl(path)
+    if not rows:
+        return None
+    r = rows[-1]
+    out = {"return": r.get("eval_return"), "length": r.get("eval_length"),
+           "survived": r.get("eval_survived")}
+    if "eval_return_gated" in r:
+        out["return_gated"] = r["eval_return_gated"]
+        out["gate_activations_gated"] = r.get("eval_gate_activations")
+    return out
