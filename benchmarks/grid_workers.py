@@ -304,7 +304,7 @@ def main() -> None:
     if not set(cores) <= set(mine):
         p.error(f"--cores {ns.cores}: this process may use only {','.join(map(str, mine))}")
     os.sched_setaffinity(0, cores)  # before JAX starts: every child inherits these cores
-    from sorl.experiments.backends import cpu_slots
+    from sorl.experiments.cores import cpu_slots
     from sorl.experiments.facts import machine
     from sorl.experiments.speed import matmul_rate
 

@@ -53,7 +53,7 @@ def one_task(pin: bool, steps: int, barrier: Any, here: str) -> dict[str, Any]:
     sys.path.insert(0, here)
     core = None
     if pin:
-        from sorl.experiments.backends import claim_core
+        from sorl.experiments.cores import claim_core
 
         core = claim_core()
     from train_throughput import SorlLoop

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from sorl.cli import _config_file, main
+from sorl.cli import main
+from sorl.cli.train import _config_file
 from sorl.config import TrainConfig, merge, validate
 from sorl.experiments.grid import load_grid
 

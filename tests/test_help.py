@@ -10,8 +10,8 @@ import re
 
 import pytest
 
-from sorl import cli
-from sorl.experiments import cli as xcli
+from sorl.cli import reproduce as xcli
+from sorl.cli import train as tcli
 
 
 def _parser(run, argv: list[str]) -> argparse.ArgumentParser:
@@ -45,8 +45,8 @@ def _undescribed(p: argparse.ArgumentParser) -> list[str]:
 @pytest.mark.parametrize(
     ("name", "run"),
     [
-        ("train", cli._train),
-        ("evaluate", cli._evaluate),
+        ("train", tcli.train_main),
+        ("evaluate", tcli.evaluate_main),
         ("reproduce", xcli.reproduce_main),
         ("report", xcli.report_main),
     ],
@@ -59,7 +59,7 @@ def test_every_option_has_a_description(name, run):
 def test_train_help_comes_from_field_docs():
     from sorl.config import TrainConfig, field_docs
 
-    p = _parser(cli._train, ["--help"])
+    p = _parser(tcli.train_main, ["--help"])
     helps = {a.dest: a.help for a in p._actions}
     assert helps["eval_every"].startswith(field_docs(TrainConfig)["eval_every"].replace("%", "%%"))
     assert "episodes" in helps["eval_every"]  # the unit
@@ -73,3 +73,18 @@ def test_reproduce_help_names_the_grids_and_presets():
     text = " ".join(out.getvalue().split())
     for word in ("fig5", "fig6", "gate", "avoid", "all", "quick", "small", "paper"):
         assert word in text, word
+
+
+@pytest.mark.parametrize(("argv", "prog"), [
+    (["train", "--bogus"], "sorl train"), (["evaluate", "RUN", "--bogus"], "sorl evaluate"),
+    (["torcs", "drive", "--bogus"], "sorl torcs"),  # argparse: the top parser reports it
+    (["reproduce", "mini", "--bogus"], "sorl reproduce"),
+    (["report", "DIR", "--bogus"], "sorl report"),
+])
+def test_every_command_reports_bad_flags_in_one_line_naming_its_help(argv, prog, capsys):
+    from sorl.cli import main
+
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"{prog}: error: "), err
+    assert "--bogus" in err[0] and err[0].endswith(f"(see {prog} --help)"), err

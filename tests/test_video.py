@@ -8,7 +8,7 @@ import pytest
 
 from sorl import video
 from sorl.cli import main as sorl_main
-from sorl.torcs_cli import main as torcs_main
+from sorl.cli.torcs import main as torcs_main
 
 
 def scene(i: int, h: int = 120, w: int = 160) -> np.ndarray:

@@ -124,7 +124,7 @@ def test_each_process_claims_a_core_of_its_own(tmp_path: Path) -> None:
     import sys
 
     code = ("import os, sys; from pathlib import Path; "
-            "from sorl.experiments.backends import claim_core; "
+            "from sorl.experiments.cores import claim_core; "
             "c = claim_core(Path(sys.argv[1])); "
             "print(c, sorted(os.sched_getaffinity(0)), flush=True); sys.stdin.read()")
     cores = sorted(os.sched_getaffinity(0))

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from sorl.cli.torcs import main
 from sorl.envs.torcs import launcher
-from sorl.torcs_cli import main
 
 
 def _check(capsys: pytest.CaptureFixture[str]) -> tuple[int, list[str], list[str]]:

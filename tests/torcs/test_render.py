@@ -11,8 +11,8 @@ import pytest
 from PIL import Image
 from test_torcs_real import torcs_pids
 
+from sorl.cli.torcs import main
 from sorl.envs.torcs import render
-from sorl.torcs_cli import main
 
 
 def our_processes() -> set[int]:

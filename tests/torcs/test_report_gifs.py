@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sorl.experiments.cli import report_main
+from sorl.cli.reproduce import report_main
 from sorl.experiments.clips import decisive_steps
 from sorl.video import read_video
 

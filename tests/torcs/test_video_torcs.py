@@ -15,10 +15,10 @@ from test_render import our_processes
 
 from sorl import video
 from sorl.cli import main as sorl_main
+from sorl.cli.torcs import main as torcs_main
 from sorl.envs.torcs import ENV_ID, register
 from sorl.envs.torcs.controllers import pcontroller
 from sorl.envs.torcs.env import LINEAGE, TorcsLaneKeepingEnv
-from sorl.torcs_cli import main as torcs_main
 
 pytestmark = pytest.mark.torcs
 

@@ -22,10 +22,8 @@ from typing import Any
 
 from sorl.checkpoint import write_bytes_atomic
 from sorl.errors import SorlError
+from sorl.experiments.grid import TRACKS
 
-#: The protocol's tracks (docs/results/confirm/PROTOCOL.md): road tracks none of the grids
-#: trains on.
-TRACKS = ("road/alpine-1", "road/e-track-2", "road/e-track-3", "road/spring", "road/wheel-2")
 FILE = "generalisation.json"
 REFERENCE_KMH = 80.0
 

@@ -126,6 +126,11 @@ _ADDED_SETTINGS = (
 )
 
 
+#: The protocol's unseen tracks (docs/results/confirm/PROTOCOL.md): road tracks none of the
+#: grids trains on; a TORCS grid's default ``generalise``.
+TRACKS = ("road/alpine-1", "road/e-track-2", "road/e-track-3", "road/spring", "road/wheel-2")
+
+
 class GridError(SorlError, ValueError):
     """A grid file is missing, malformed, or has an unknown field or a bad value."""
 
@@ -547,8 +552,6 @@ def _targets_at(where: str, data: dict[str, Any], target: dict[str, Any]
 def _generalise_tracks(where: str, data: dict[str, Any]) -> tuple[str, ...]:
     """The grid's ``generalise`` tracks: by default, on TORCS, the protocol's five road tracks
     (docs/results/confirm/PROTOCOL.md); ``generalise = []`` turns it off."""
-    from sorl.experiments.generalise import TRACKS
-
     tracks = data.get("generalise")
     if tracks is None:
         return TRACKS if "Torcs" in str(data.get("env", "")) else ()

@@ -34,14 +34,9 @@ from sorl import interrupt
 from sorl.checkpoint import write_bytes_atomic
 from sorl.experiments import budget as bud
 from sorl.experiments import carry as carries
-from sorl.experiments.backends import (
-    Backend,
-    LocalBackend,
-    RayBackend,
-    cpu_slots,
-    needs_torcs,
-)
+from sorl.experiments.backends import Backend, LocalBackend, RayBackend, needs_torcs
 from sorl.experiments.commits import commit_paths, git_toplevel, result_paths
+from sorl.experiments.cores import cpu_slots
 from sorl.experiments.facts import git_commit, machine
 from sorl.experiments.grid import Grid, RunSpec
 from sorl.experiments.manifest import (

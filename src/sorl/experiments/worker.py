@@ -71,7 +71,7 @@ def execute_run(task: dict[str, Any]) -> dict[str, Any]:
                             "(content hashes): install the driver's sorl here")
     # before JAX starts: XLA sizes its thread pool to the cores this process may use
     if task.get("claim_core"):
-        from sorl.experiments.backends import claim_core
+        from sorl.experiments.cores import claim_core
 
         claim_core()
     elif task.get("cpus") and hasattr(os, "sched_setaffinity"):

@@ -9,26 +9,21 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
+
+from sorl.cli.common import Parser, clip, video_path
 
 __all__ = ["main"]
 
 
 class _UsageError(Exception):
-    pass
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse that reports bad input as one line (``sorl torcs: error: ...``), exit 2."""
-
-    def error(self, message: str) -> NoReturn:
-        raise _UsageError(message)
+    """Bad input found after parsing (a policy file that is not there, ...): one line, exit 2."""
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="sorl torcs", description="The real-TORCS lane-keeping environment.")
+    p = Parser(prog="sorl torcs", description="The real-TORCS lane-keeping environment.")
     sub = p.add_subparsers(dest="cmd", metavar="{check,tracks,drive,replay}",
-                           parser_class=_Parser)  # fmt: skip
+                           parser_class=Parser)  # fmt: skip
     sub.required = True
     c = sub.add_parser("check", help="check the TORCS installation (and run a 1 s race)")
     c.add_argument("--seconds", type=float, default=1.0, help="simulated seconds to drive")
@@ -52,37 +47,25 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--camera", default="behind", type=_camera,
                    help="with --render or --video: behind (default), close, bonnet, side, top, "
                         "tv, or TORCS's LIST/INDEX")  # fmt: skip
-    d.add_argument("--video", action="append", type=_video_path, metavar="FILE",
+    d.add_argument("--video", action="append", type=video_path, metavar="FILE",
                    help="record the episode to FILE (.mp4, or .gif; repeat for both) with "
                         "speed, actions, D and the gate drawn on each frame (a real TORCS "
                         "window under Xvfb, at its real-time pace)")  # fmt: skip
-    d.add_argument("--clip", type=_clip, metavar="FROM:TO",
+    d.add_argument("--clip", type=clip, metavar="FROM:TO",
                    help="with --video: only the frames between FROM and TO metres raced")
     r = sub.add_parser("replay", help="drive a traced episode again in a TORCS window, to a "
                                       "video (no policy needed)")  # fmt: skip
     r.add_argument("trace", type=Path,
                    help="a run's traces/*.npz (e.g. RUN/traces/eval-best.npz)")  # fmt: skip
-    r.add_argument("--video", action="append", type=_video_path, metavar="FILE", required=True,
+    r.add_argument("--video", action="append", type=video_path, metavar="FILE", required=True,
                    help="write FILE (.mp4, or .gif; repeat for both)")  # fmt: skip
-    r.add_argument("--steps", type=_clip, metavar="FROM:TO",
+    r.add_argument("--steps", type=clip, metavar="FROM:TO",
                    help="only steps FROM to TO (default: the whole episode)")  # fmt: skip
     r.add_argument("--config", type=Path, metavar="TOML",
                    help="the run's config.toml (default: two folders above TRACE)")
     r.add_argument("--render-size", type=_size, default=(640, 480), metavar="WxH")
     r.add_argument("--camera", default="behind", type=_camera)
     return p
-
-
-def _video_path(text: str) -> Path:
-    from sorl.cli import _video_path as video_path  # the same --video as sorl evaluate's
-
-    return video_path(text)
-
-
-def _clip(text: str) -> tuple[float, float]:
-    from sorl.cli import _clip as clip
-
-    return clip(text)
 
 
 def _camera(text: str) -> str:
@@ -106,10 +89,7 @@ def main(argv: list[str]) -> int:
     """Run ``sorl torcs ARGV``; returns the exit status (2 for bad input)."""
     try:
         args = _parser().parse_args(argv)
-    except _UsageError as exc:
-        print(f"sorl torcs: error: {exc}", file=sys.stderr)
-        return 2
-    except SystemExit as exc:  # --help
+    except SystemExit as exc:  # --help (0), or bad input, told in one line (2)
         return int(exc.code or 0)
     try:
         if args.cmd == "check":

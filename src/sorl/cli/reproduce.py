@@ -2,23 +2,12 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
-import typing
 from pathlib import Path
 
 from sorl import interrupt
+from sorl.cli.common import Parser, fail
 from sorl.errors import SorlError
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> typing.NoReturn:
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
-
-
-def _fail(prog: str, e: Exception) -> int:
-    print(f"{prog}: error: {e}", file=sys.stderr)
-    return 2
 
 
 def reproduce_main(argv: list[str]) -> int:
@@ -28,7 +17,7 @@ def reproduce_main(argv: list[str]) -> int:
 
     names, in_all = grid_names(), grids_in_all()
     listed = "; ".join(f"{n} ({t})" for n, t in grid_titles().items())
-    p = _Parser(prog="sorl reproduce",
+    p = Parser(prog="sorl reproduce",
                 description="Run an experiment grid of the paper (see docs/reproduce.md).",
                 epilog=f"grids (experiments/*.toml): {listed}; all: {' + '.join(in_all)} (the "
                        "grid files with in_all = true, the paper's figures). presets: quick "
@@ -84,7 +73,7 @@ def reproduce_main(argv: list[str]) -> int:
         stop_at = (time.time() + bud.parse_duration(ns.time_budget) if ns.time_budget
                    else bud.parse_until(ns.until) if ns.until else 0.0)
     except bud.BudgetError as e:
-        return _fail("sorl reproduce", e)
+        return fail("sorl reproduce", e)
     from sorl.experiments.grid import load_grids
     from sorl.experiments.runner import command_line, run_grids
 
@@ -106,7 +95,7 @@ def reproduce_main(argv: list[str]) -> int:
                         reuse=tuple(Path(d) for d in ns.reuse), pin=not ns.no_pin,
                         stop_at=stop_at, rates_from=tuple(Path(d) for d in ns.rates_from))
     except SorlError as e:
-        return _fail("sorl reproduce", e)
+        return fail("sorl reproduce", e)
     except KeyboardInterrupt:
         print(f"sorl reproduce: {interrupt.how()}; run the same command again to resume",
               file=sys.stderr)
@@ -127,7 +116,7 @@ def reproduce_main(argv: list[str]) -> int:
         try:
             path = write_report(Path(ns.results))
         except SorlError as e:
-            return _fail("sorl reproduce", e)
+            return fail("sorl reproduce", e)
         print(f"sorl reproduce: report in {path}", file=sys.stderr)
     if ns.commit or ns.commit_checkpoints:
         from sorl.experiments.commits import commit_paths, result_paths
@@ -141,7 +130,7 @@ def reproduce_main(argv: list[str]) -> int:
 
 def report_main(argv: list[str]) -> int:
     """``sorl report RESULTS_DIR``: report.md and PNG figures from a results directory."""
-    p = _Parser(prog="sorl report",
+    p = Parser(prog="sorl report",
                 description="Write RESULTS_DIR/report.md and figures (docs/metrics.md).")
     p.add_argument("results", help="a results directory written by sorl reproduce")
     p.add_argument("--reps", type=int, default=None, help="bootstrap replications")
@@ -155,6 +144,6 @@ def report_main(argv: list[str]) -> int:
     try:
         path = write_report(Path(ns.results), reps=ns.reps, gifs=ns.gifs)
     except SorlError as e:
-        return _fail("sorl report", e)
+        return fail("sorl report", e)
     print(path)
     return 0

@@ -1,16 +1,12 @@
-"""The ``sorl`` command line: train, evaluate, torcs, reproduce, report.
-
-Every ``train`` option is a field of :class:`sorl.config.TrainConfig`; nested ones are spelled
-``--section.field`` (``--ddpg.actor-lr 1e-4``, ``--survival.gate threshold``). ``--config FILE``
-reads a TOML file first; options on the command line win. Errors are one line, exit status 2.
-"""
+"""``sorl train`` and ``sorl evaluate``: every ``train`` option is a field of
+:class:`sorl.config.TrainConfig`, spelled ``--section.field`` for nested ones; ``--config FILE``
+reads a TOML file first and options on the command line win."""
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import json
-import math
 import sys
 import tomllib
 import traceback
@@ -19,13 +15,9 @@ from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
 
 from sorl import interrupt
+from sorl.cli.common import Parser, clip, video_path
 from sorl.config import TrainConfig, coerce, field_docs, load_toml, merge, validate
 from sorl.errors import ConfigError, NonFiniteLossError, SorlError
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> typing.NoReturn:
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def _flag(name: str) -> str:
@@ -112,8 +104,8 @@ def _overrides(ns: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
-def _train(argv: list[str]) -> int:
-    p = _Parser(prog="sorl train", description="Train an agent (any Gymnasium Box-action env).")
+def train_main(argv: list[str]) -> int:
+    p = Parser(prog="sorl train", description="Train an agent (any Gymnasium Box-action env).")
     p.add_argument("--config", help="TOML file of settings (command-line options win)")
     p.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR")
     p.add_argument("--json", action="store_true",
@@ -235,19 +227,19 @@ def _print_summary(summary: dict[str, Any], as_json: bool = False) -> None:
     Console().print(t)
 
 
-def _evaluate(argv: list[str]) -> int:
-    p = _Parser(prog="sorl evaluate", description="Evaluate a trained agent without noise.")
+def evaluate_main(argv: list[str]) -> int:
+    p = Parser(prog="sorl evaluate", description="Evaluate a trained agent without noise.")
     p.add_argument("run_dir", help="a run directory or checkpoint file")
     p.add_argument("--episodes", type=int, default=5, help="evaluation episodes (default: 5)")
     p.add_argument("--gate", action="store_true", help="act through the survival gate")
     p.add_argument("--seed", type=int, default=12345,
                    help="seed of the episode resets (default: 12345)")
     p.add_argument("--json", action="store_true", help="print the result as one JSON line")
-    p.add_argument("--video", action="append", type=_video_path, metavar="FILE",
+    p.add_argument("--video", action="append", type=video_path, metavar="FILE",
                    help="record the episodes to FILE (.mp4, or .gif; repeat for both) with "
                         "speed, actions, D and the gate drawn on each frame (TORCS: a real "
                         "window under Xvfb, at the simulator's real-time pace)")  # fmt: skip
-    p.add_argument("--clip", type=_clip, metavar="FROM:TO",
+    p.add_argument("--clip", type=clip, metavar="FROM:TO",
                    help="with --video: only the frames between FROM and TO metres raced "
                         "(g-track-1's decisive corner: 930:1030)")  # fmt: skip
     ns = p.parse_args(argv)
@@ -295,76 +287,3 @@ def _evaluate(argv: list[str]) -> int:
         print(f"sorl evaluate: video {v['path']} ({v['frames']} frames at {v['fps']:g} fps, "
               f"{v['avoid']} marked AVOID)")  # fmt: skip
     return 0
-
-
-def _video_path(text: str) -> Path:
-    from sorl.video import check_video_path
-
-    try:
-        return check_video_path(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def _clip(text: str) -> tuple[float, float]:
-    a, sep, b = text.partition(":")
-    try:
-        lo, hi = float(a), float(b)
-    except ValueError:
-        lo = hi = math.nan
-    if not sep or not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo < hi):
-        raise argparse.ArgumentTypeError(f"expected FROM:TO metres with 0 <= FROM < TO "
-                                         f"(e.g. 930:1030), not {text!r}")  # fmt: skip
-    return lo, hi
-
-
-def _torcs(argv: list[str]) -> int:
-    from sorl.torcs_cli import main as torcs_main
-
-    return torcs_main(argv)
-
-
-def _reproduce(argv: list[str]) -> int:
-    from sorl.experiments.cli import reproduce_main
-
-    return reproduce_main(argv)
-
-
-def _report(argv: list[str]) -> int:
-    from sorl.experiments.cli import report_main
-
-    return report_main(argv)
-
-
-COMMANDS = {"train": _train, "evaluate": _evaluate, "torcs": _torcs, "reproduce": _reproduce,
-            "report": _report}
-
-
-def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or argv[0] in ("-h", "--help"):
-        print("usage: sorl {" + ",".join(COMMANDS) + "} ...\n\n" + (__doc__ or ""))
-        return 0 if argv else 2
-    if argv[0] in ("-V", "--version"):
-        from sorl import __version__
-
-        print(f"sorl {__version__}")
-        return 0
-    cmd = COMMANDS.get(argv[0])
-    if cmd is None:
-        print(
-            f"sorl: error: unknown command {argv[0]!r}; choose one of {', '.join(COMMANDS)}",
-            file=sys.stderr,
-        )
-        return 2
-    try:
-        return cmd(argv[1:])
-    except SystemExit as e:  # argparse: --help (0) or a usage error (2)
-        return e.code if isinstance(e.code, int) else 2
-    except SorlError as e:
-        print(f"sorl {argv[0]}: error: {e}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
