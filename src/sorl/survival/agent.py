@@ -93,9 +93,6 @@ class SurvivalAgent(Agent):
         self._ep_fired = 0
         self._ep_d: list[float] = []
 
-        # Only min-danger avoidance draws from D's key: for the others the compiled calls take
-        # None in its place (Carry.dkey).
-        self._draws = sc.avoid == "min-danger" and avoid is None
         self.step_fns = make_step(sc, self.algo, self.danger, self.drows.split, self.explore_core,
                                   self.update_core, user_avoid=avoid is not None)  # fmt: skip
 
@@ -110,7 +107,7 @@ class SurvivalAgent(Agent):
 
     def _dkey_in(self) -> jax.Array | None:
         """D's key as the compiled calls take it: None where nothing draws from it."""
-        return self.dkey if self._draws else None
+        return self.dkey if self.step_fns.draws else None
 
     def _dkey_out(self, dkey: jax.Array | None) -> None:
         if dkey is not None:

@@ -89,6 +89,8 @@ class Step(NamedTuple):
     update_explore: Callable[..., tuple[Carry, Any, jax.Array, jax.Array]]
     #: (D's params, obs batch, action batch) -> D(s, a)
     predict: Callable[..., jax.Array]
+    #: whether the calls draw from D's key (min-danger avoidance); else Carry.dkey is None
+    draws: bool
 
 
 def make_step(sc: SurvivalConfig, algo: Any, danger: Any, split: Callable[..., Any],
@@ -192,4 +194,5 @@ def make_step(sc: SurvivalConfig, algo: Any, danger: Any, split: Callable[..., A
         base_update_explore=donating_jit(base_update_explore, (0,)),
         update_explore=donating_jit(update_explore, (0,)),
         predict=jax.jit(predict),
+        draws=need_min,
     )
