@@ -46,7 +46,7 @@ def paired_time_ratio(num: list[tuple[int, float]], den: list[tuple[int, float]]
 def confirm_config(variant: str = "ddpg", seed: int = 0) -> dict[str, Any]:
     """The config of one run of the confirmatory grid (experiments/confirm.toml), env_kwargs
     included."""
-    from sorl.experiments.grid import load_grid
+    from sorl.experiments.plan.grid import load_grid
 
     runs = [r for r in load_grid("confirm").runs() if r.seed == seed]
     for r in runs:

@@ -304,9 +304,9 @@ def main() -> None:
     if not set(cores) <= set(mine):
         p.error(f"--cores {ns.cores}: this process may use only {','.join(map(str, mine))}")
     os.sched_setaffinity(0, cores)  # before JAX starts: every child inherits these cores
-    from sorl.experiments.cores import cpu_slots
-    from sorl.experiments.facts import machine
-    from sorl.experiments.speed import matmul_rate
+    from sorl.experiments.run.cores import cpu_slots
+    from sorl.experiments.run.facts import machine
+    from sorl.experiments.run.speed import matmul_rate
 
     workers = ns.workers if ns.workers is not None else len(cores)
     rate = matmul_rate(reps=20)

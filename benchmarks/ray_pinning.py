@@ -53,10 +53,12 @@ def one_task(pin: bool, steps: int, barrier: Any, here: str) -> dict[str, Any]:
     sys.path.insert(0, here)
     core = None
     if pin:
-        from sorl.experiments.cores import claim_core
+        from sorl.experiments.run.cores import claim_core
 
         core = claim_core()
     from train_throughput import SorlLoop
+
+    from sorl.experiments.run.cores import unpinned_threads
 
     lp = SorlLoop("ddpg", warm=500)
     lp.run(800, timed=False)
@@ -65,7 +67,8 @@ def one_task(pin: bool, steps: int, barrier: Any, here: str) -> dict[str, Any]:
         time.sleep(0.01)
     lp.run(steps)
     return {"steps_per_s": lp.steps / lp.seconds, "core": core,
-            "cpus": sorted(os.sched_getaffinity(0))}
+            "cpus": sorted(os.sched_getaffinity(0)),
+            "unpinned_threads": unpinned_threads({core}) if core is not None else None}
 
 
 def measure(ray: Any, task: Any, n: int, pin: bool, steps: int) -> list[dict[str, Any]]:
@@ -81,7 +84,7 @@ def main() -> None:
     a = ap.parse_args()
     import ray
 
-    from sorl.experiments.facts import machine
+    from sorl.experiments.run.facts import machine
 
     if len(os.sched_getaffinity(0)) < 2:
         raise SystemExit("ray_pinning: needs 2 cores")
@@ -92,6 +95,7 @@ def main() -> None:
         "one_pinned", "two_pinned", "one_unpinned", "two_unpinned", "one_local", "two_local")}
     cpus = sorted(os.sched_getaffinity(0))[:2]
     cores: list[Any] = []
+    loose: list[Any] = []  # per pinned task, its threads that may run on another core
     try:
         for r in range(a.rounds):
             order: list[tuple[str, bool | None]] = [
@@ -108,8 +112,9 @@ def main() -> None:
                 res = measure(ray, task, 1 if kind == "one" else 2, pin, a.steps)
                 rows[f"{kind}_{'pinned' if pin else 'unpinned'}"].append(
                     sum(x["steps_per_s"] for x in res))
-                if pin and kind == "two":
+                if pin:
                     cores.append([x["core"] for x in res])
+                    loose.append([x["unpinned_threads"] for x in res])
                 print(f"round {r} {kind} {'pinned' if pin else 'unpinned'}: "
                       f"{sum(x['steps_per_s'] for x in res):.0f} steps/s", flush=True)
     finally:
@@ -124,8 +129,10 @@ def main() -> None:
            "pinned_over_unpinned_two": ratio("two_pinned", "two_unpinned", 1.0),
            "local_two_over_one_pinned": ratio("two_local", "one_local", 2.0),
            "ray_over_local_two_pinned": ratio("two_pinned", "two_local", 1.0),
-           "steps_per_s": rows, "cores_of_two_pinned": cores, "steps": a.steps,
-           "rounds": a.rounds, "machine": machine()}
+           "steps_per_s": rows, "cores_of_pinned": cores, "unpinned_threads": loose,
+           "steps": a.steps, "rounds": a.rounds, "machine": machine()}
+    if any(c is None for cs in cores for c in cs):
+        print("warning: a pinned task found no free core (cores_of_pinned)")
     for k in ("two_over_one_pinned", "two_over_one_unpinned", "pinned_over_unpinned_two",
               "local_two_over_one_pinned", "ray_over_local_two_pinned"):
         print(f"{k}: {res[k]['median']:.3f} (rounds: "

@@ -232,8 +232,8 @@ def main() -> None:
                    help="the run of experiments/confirm.toml to profile (seed 0)")
     p.add_argument("--out", default="benchmarks/out/step_profile.json")
     ns = p.parse_args()
-    from sorl.experiments.facts import machine
-    from sorl.experiments.speed import matmul_rate
+    from sorl.experiments.run.facts import machine
+    from sorl.experiments.run.speed import matmul_rate
 
     rate = matmul_rate(reps=20)
     torcs = confirm_config(ns.variant)

@@ -155,8 +155,8 @@ def main() -> None:
     from sorl.api import make_env
     from sorl.config import TrainConfig, from_dict, validate
     from sorl.envs.torcs.controllers import pcontroller
-    from sorl.experiments.facts import machine
-    from sorl.experiments.speed import matmul_rate
+    from sorl.experiments.run.facts import machine
+    from sorl.experiments.run.speed import matmul_rate
 
     config = confirm_config("ddpg")
     cfg = validate(from_dict(TrainConfig, config))

@@ -106,7 +106,7 @@ class SorlLoop:
         return sum(dt for _, dt in self.rounds)
 
     def flops_per_update(self) -> float:
-        from sorl.experiments.speed import flops_per_update
+        from sorl.experiments.run.speed import flops_per_update
 
         return flops_per_update(self.agent)
 
@@ -159,8 +159,8 @@ def main() -> None:
                    help="python with stable-baselines3 (default: this one, if it has it)")
     p.add_argument("--out", default="benchmarks/out/train_throughput.json")
     ns = p.parse_args()
-    from sorl.experiments.facts import machine
-    from sorl.experiments.speed import matmul_rate, small_dot_rate
+    from sorl.experiments.run.facts import machine
+    from sorl.experiments.run.speed import matmul_rate, small_dot_rate
 
     threads = os.cpu_count() or 1
     rate = matmul_rate(reps=30)

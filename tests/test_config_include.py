@@ -10,7 +10,7 @@ import pytest
 from sorl.cli import main
 from sorl.cli.train import _config_file
 from sorl.config import TrainConfig, merge, validate
-from sorl.experiments.grid import load_grid
+from sorl.experiments.plan.grid import load_grid
 
 ROOT = Path(__file__).resolve().parents[1]
 

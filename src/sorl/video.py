@@ -221,6 +221,8 @@ class VideoWriter:
             self._gif = []
         if self.frames and self._tmp.exists():
             os.replace(self._tmp, self.path)
+        else:  # no frame (the episode never started): no file, and no partial one left
+            self._tmp.unlink(missing_ok=True)
         return self.frames
 
     def _palette(self) -> Any:

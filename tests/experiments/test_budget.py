@@ -7,15 +7,16 @@ import datetime as dt
 import json
 import time
 import types
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
 import sorl
 from sorl.cli import main
-from sorl.experiments import budget as bud
-from sorl.experiments.grid import load_grid, run_id
-from sorl.experiments.runner import run_grids
+from sorl.experiments.plan.grid import load_grid, run_id
+from sorl.experiments.run import budget as bud
+from sorl.experiments.run.runner import run_grids
 from sorl.runlog import read_jsonl
 from sorl.training import loop, records
 from tests.experiments.conftest import MINI, pausing_grid
@@ -164,17 +165,18 @@ def test_nothing_fits_exit_3(tmp_path: Path, capsys: pytest.CaptureFixture[str])
 def test_grid_in_two_pieces_equals_one(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     grids = [load_grid(str(pausing_grid(tmp_path)), "quick")]
     assert len(grids[0].runs()) == 2
-    kw = {"workers": 1, "progress": False, "startup_s": 0.0, "slack_s": 0.0,
-          "fallback_rate": 1e6}
+    fast = bud.TimeBudget(startup_s=0.0, slack_s=0.0, fallback_rate=1e6)
+    kw = {"workers": 1, "progress": False}
     one = tmp_path / "one"
-    assert not run_grids(grids, one, "quick", **kw).undone  # type: ignore[arg-type]
+    assert not run_grids(grids, one, "quick", budget=fast, **kw).undone  # type: ignore[arg-type]
 
     # piece 1: the first run pauses (in its 3rd reset) until the budget is over, then stops
     # at the episode end; the second does not fit in what is left
     two = tmp_path / "two"
     stop_at = time.time() + 20
     monkeypatch.setenv(ENV_VAR, str(stop_at + 0.5))
-    r1 = run_grids(grids, two, "quick", stop_at=stop_at, **kw)  # type: ignore[arg-type]
+    r1 = run_grids(grids, two, "quick", budget=replace(fast, stop_at=stop_at),
+                  **kw)  # type: ignore[arg-type]
     assert len(r1.stopped) == 1 and len(r1.not_started) == 1 and r1.done == 0, r1
     assert r1.left_s > 0
     stopped = two / "runs" / r1.stopped[0]
@@ -187,7 +189,7 @@ def test_grid_in_two_pieces_equals_one(tmp_path: Path, monkeypatch: pytest.Monke
 
     # piece 2: no budget; resumes the stopped run, starts the other
     monkeypatch.delenv(ENV_VAR)
-    r2 = run_grids(grids, two, "quick", **kw)  # type: ignore[arg-type]
+    r2 = run_grids(grids, two, "quick", budget=fast, **kw)  # type: ignore[arg-type]
     assert r2.done == 2 and not r2.undone and not r2.failed
     for rid in (r.run_id for r in grids[0].runs()):
         for f in ("episodes.jsonl", "evals.jsonl"):

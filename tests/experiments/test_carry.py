@@ -8,15 +8,16 @@ from __future__ import annotations
 import json
 import subprocess
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
-from sorl.experiments import budget as bud
-from sorl.experiments import carry
-from sorl.experiments.grid import load_grid
-from sorl.experiments.manifest import ResultsError
-from sorl.experiments.runner import run_grids
+from sorl.experiments.plan.grid import load_grid
+from sorl.experiments.run import budget as bud
+from sorl.experiments.run import carry
+from sorl.experiments.run.manifest import ResultsError
+from sorl.experiments.run.runner import run_grids
 from sorl.runlog import read_jsonl
 from tests.experiments.conftest import pausing_grid
 from tests.experiments.pauseenv import ENV_VAR
@@ -29,10 +30,10 @@ def test_a_fresh_clone_resumes_a_carried_run(
     tmp_path: Path, repo: Path, monkeypatch: pytest.MonkeyPatch  # noqa: F811
 ) -> None:
     grids = [load_grid(str(pausing_grid(tmp_path)), "quick")]
-    kw = {"workers": 1, "progress": False, "startup_s": 0.0, "slack_s": 0.0,
-          "fallback_rate": 1e6}
+    fast = bud.TimeBudget(startup_s=0.0, slack_s=0.0, fallback_rate=1e6)
+    kw = {"workers": 1, "progress": False}
     one = tmp_path / "one"
-    assert not run_grids(grids, one, "quick", **kw).undone  # type: ignore[arg-type]
+    assert not run_grids(grids, one, "quick", budget=fast, **kw).undone  # type: ignore[arg-type]
 
     # piece 1, in the repository. At 40 steps/s (the fallback: no run is complete yet) a run
     # of 6 episodes is predicted at 150 s (1000 steps an episode: the grid gives no
@@ -40,15 +41,15 @@ def test_a_fresh_clone_resumes_a_carried_run(
     # piece it would not start, but its first CARRY_MIN_S (here 1 s) of training fit. It
     # starts, is told to stop 50 s before the end, and commits its checkpoint.
     monkeypatch.setattr(bud, "CARRY_MIN_S", 1.0)
-    slow = {**kw, "fallback_rate": 40.0}
+    slow = replace(fast, fallback_rate=40.0)
     res = repo / "docs" / "res"
     stop_at = time.time() + 90
-    r0 = run_grids(grids, tmp_path / "uncarried", "quick", stop_at=stop_at,
-                   **slow)  # type: ignore[arg-type]
+    r0 = run_grids(grids, tmp_path / "uncarried", "quick",
+                   budget=replace(slow, stop_at=stop_at), **kw)  # type: ignore[arg-type]
     assert len(r0.not_started) == 2 and not r0.stopped, r0  # without a carry: nothing fits
     monkeypatch.setenv(ENV_VAR, str(stop_at - 40.0))  # its 3rd reset waits past the stop time
-    r1 = run_grids(grids, res, "quick", stop_at=stop_at, commit=True, carry=True,
-                   **slow)  # type: ignore[arg-type]
+    r1 = run_grids(grids, res, "quick", commit=True, carry=True,
+                   budget=replace(slow, stop_at=stop_at), **kw)  # type: ignore[arg-type]
     assert len(r1.stopped) == 1 and r1.done == 0 and len(r1.not_started) == 1, r1
     rid = r1.stopped[0]
     stopped_at = len(read_jsonl(res / "runs" / rid / "episodes.jsonl"))
@@ -68,7 +69,8 @@ def test_a_fresh_clone_resumes_a_carried_run(
     subprocess.run(["git", "clone", "-q", str(repo), str(clone)], check=True)
     cres = clone / "docs" / "res"
     assert not (cres / "runs" / rid / "checkpoints").exists()
-    r2 = run_grids(grids, cres, "quick", commit=True, carry=True, **kw)  # type: ignore[arg-type]
+    r2 = run_grids(grids, cres, "quick", commit=True, carry=True, budget=fast,
+                  **kw)  # type: ignore[arg-type]
     assert r2.done == 2 and not r2.undone and not r2.failed, r2
     for spec in grids[0].runs():
         for f in ("episodes.jsonl", "evals.jsonl"):

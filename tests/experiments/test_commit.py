@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from sorl.cli import main
-from sorl.experiments.cores import cpu_slots
+from sorl.experiments.run.cores import cpu_slots
 from tests.experiments.conftest import MINI
 
 

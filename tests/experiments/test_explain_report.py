@@ -13,9 +13,9 @@ import pytest
 
 from sorl.cli import main
 from sorl.envs.torcs.tracks import corners, data_dir
-from sorl.experiments.figures import unwrap_start
-from sorl.experiments.grid import load_grid
-from sorl.experiments.manifest import prepare_results, write_manifest
+from sorl.experiments.plan.grid import load_grid
+from sorl.experiments.report.figures import unwrap_start
+from sorl.experiments.run.manifest import prepare_results, write_manifest
 from tests.experiments.conftest import MINI
 
 #: g-track-1's length (m), as the track loader computes it.
@@ -185,7 +185,7 @@ def test_corners_of_g_track_1() -> None:
 
 
 def test_rolling_mean() -> None:
-    from sorl.experiments.figures import _rolling
+    from sorl.experiments.report.figures import _rolling
 
     x = np.asarray([1.0, 0.0, 1.0, 1.0, 0.0])
     assert _rolling(x, 2).tolist() == [1.0, 0.5, 0.5, 1.0, 0.5]

@@ -80,6 +80,20 @@ def test_reproduce_evaluates_a_converged_run(tmp_path: Path) -> None:
     assert out["policy_episode"] == 1 and out["episodes"] == 2
     report = (res / "report.md").read_text()
     assert "## Generalisation" in report and "| torcs-converge:so-ddpg s0 |" in report
-    from sorl.experiments.worker import result_files
+    from sorl.experiments.run.worker import result_files
 
     assert gen.FILE in result_files(rd)
+
+
+def test_a_run_stopped_at_the_budget_is_evaluated_when_it_ends() -> None:
+    """A run that passed once and then stopped at a piece's time budget has no summary.json:
+    the worker leaves its generalisation to the piece in which it ends."""
+    from sorl.experiments.run.worker import generalise_now
+
+    task = {"generalise": ["road/spring"]}
+    passed = {"stop_reason": "budget", "first_pass_episode": 40}
+    assert generalise_now(task, passed)
+    assert generalise_now(task, {"stop_reason": "converged", "first_pass_episode": 40})
+    assert not generalise_now(task, {**passed, "stop_reason": "deadline"})
+    assert not generalise_now(task, {"stop_reason": "budget", "first_pass_episode": None})
+    assert not generalise_now({"generalise": []}, passed)

@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 
 from sorl.cli import main
-from sorl.experiments.grid import GridError, grids_in_all, load_grid, load_grids
-from sorl.experiments.manifest import prepare_results
+from sorl.experiments.plan.grid import GridError, grids_in_all, load_grid, load_grids
+from sorl.experiments.run.manifest import prepare_results
 from tests.experiments.conftest import MINI
 
 
@@ -174,8 +174,8 @@ def test_bad_include(tmp_path: Path, recipe: str | None, message: str) -> None:
 
 
 def test_code_pin_refuses_other_code_before_anything_is_written(tmp_path: Path) -> None:
-    from sorl.experiments.manifest import ResultsError
-    from sorl.experiments.runner import check_code, run_grids
+    from sorl.experiments.run.manifest import ResultsError
+    from sorl.experiments.run.runner import check_code, run_grids
 
     text = MINI.read_text()
     pinned = tmp_path / "pinned.toml"

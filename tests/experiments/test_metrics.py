@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from sorl.experiments import metrics
+from sorl.experiments.analysis import metrics
 
 R = 100.0  # R*
 
@@ -108,8 +108,8 @@ def test_secondary_endpoints() -> None:
 def test_convergence_with_a_shorter_max_allowed_step() -> None:
     from pathlib import Path
 
-    from sorl.experiments.loading import Run, VariantData
-    from sorl.experiments.tables import marks_table
+    from sorl.experiments.analysis.loading import Run, VariantData
+    from sorl.experiments.report.tables import marks_table
 
     def ev(episode: int, ret: float, alive: float, survived: float = 0.0) -> dict:
         return {"episode": episode, "eval_return": ret + 1.0, "eval_survived": survived,

@@ -1,5 +1,5 @@
 """The paired design: ``first_seed`` and ``pairing`` in grid files, the statistics of
-``sorl.experiments.paired_stats`` against reference libraries and hand computations, and a
+``sorl.experiments.analysis.paired_stats`` against reference libraries and hand computations, and a
 ``kind = "paired"`` claim in the report (its verdict lines, the per-seed table, the figures)."""
 
 from __future__ import annotations
@@ -14,9 +14,9 @@ import pytest
 from scipy import stats as st
 
 from sorl.cli import main
-from sorl.experiments import paired_stats as ps
-from sorl.experiments.grid import GridError, load_grid
-from sorl.experiments.manifest import prepare_results, write_manifest
+from sorl.experiments.analysis import paired_stats as ps
+from sorl.experiments.plan.grid import GridError, load_grid
+from sorl.experiments.run.manifest import prepare_results, write_manifest
 from tests.experiments.conftest import MINI
 
 FASTER = '''kind = "faster"

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from sorl.experiments.loading import load_results
+from sorl.experiments.analysis.loading import load_results
 
 CMD = [sys.executable, "-c", "import sys; from sorl.cli import main; sys.exit(main())"]
 

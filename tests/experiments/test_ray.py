@@ -7,6 +7,7 @@ import importlib.util
 import json
 import socket
 import subprocess
+import time
 from pathlib import Path
 
 import pytest
@@ -60,8 +61,8 @@ def test_mini_grid_on_local_ray(tmp_path: Path) -> None:
 def test_worker_ships_files_when_results_dir_is_not_shared(tmp_path: Path) -> None:
     """A Ray node that cannot see the results dir trains in a temporary dir and returns the
     run's small files (what the driver then writes)."""
-    from sorl.experiments.grid import load_grid
-    from sorl.experiments.worker import execute_run
+    from sorl.experiments.plan.grid import load_grid
+    from sorl.experiments.run.worker import execute_run
 
     spec = load_grid(str(MINI), "quick").runs()[0]
     rd = tmp_path / "elsewhere" / spec.run_id
@@ -96,7 +97,7 @@ def test_a_node_with_another_sorl_is_refused(tmp_path: Path, capsys: pytest.Capt
                                              monkeypatch: pytest.MonkeyPatch) -> None:
     """The driver checks every node's sorl (content hash) before the first run: here the
     driver's own hash is made to differ from its node's."""
-    from sorl.experiments import facts
+    from sorl.experiments.run import facts
 
     monkeypatch.setattr(facts, "code_hash", lambda: "0123456789ab")
     err = _refused(tmp_path, capsys, MINI, "quick")
@@ -116,23 +117,30 @@ def test_a_torcs_grid_on_a_cluster_without_torcs_is_refused(
     assert "no node offers the `torcs` resource" in err
 
 
+_CLAIM = ("import os, sys; from pathlib import Path; "
+          "from sorl.experiments.run.cores import claim_core; "
+          "c = claim_core(Path(sys.argv[1]), wait=float(sys.argv[2])); "
+          "print(c, sorted(os.sched_getaffinity(0)), flush=True); sys.stdin.read()")
+
+
+def _claimer(lock_dir: Path, wait: float) -> subprocess.Popen[str]:
+    import sys
+
+    return subprocess.Popen([sys.executable, "-c", _CLAIM, str(lock_dir), str(wait)], text=True,
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+
+
 def test_each_process_claims_a_core_of_its_own(tmp_path: Path) -> None:
     """claim_core, as a Ray task pins itself: processes that hold a core's lock file keep it
     for their lifetime; the next takes another core, and with every core taken none is
     pinned."""
     import os
-    import sys
 
-    code = ("import os, sys; from pathlib import Path; "
-            "from sorl.experiments.cores import claim_core; "
-            "c = claim_core(Path(sys.argv[1])); "
-            "print(c, sorted(os.sched_getaffinity(0)), flush=True); sys.stdin.read()")
     cores = sorted(os.sched_getaffinity(0))
     procs, seen = [], []
     try:
         for _ in range(len(cores) + 1):
-            p = subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], text=True,
-                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+            p = _claimer(tmp_path, 0.0)
             procs.append(p)
             assert p.stdout is not None
             seen.append(p.stdout.readline().split(" ", 1))
@@ -145,9 +153,50 @@ def test_each_process_claims_a_core_of_its_own(tmp_path: Path) -> None:
         assert rest.strip() == f"[{c}]"  # pinned to the core it holds
     assert seen[-1][1].strip() == str(cores)  # not pinned
     # a process that ended gave its core back
-    p = subprocess.run([sys.executable, "-c", code, str(tmp_path)], input="", text=True,
-                       capture_output=True)
-    assert p.stdout.split(" ", 1)[0] == str(cores[0])
+    p = _claimer(tmp_path, 0.0)
+    assert p.communicate("")[0].split(" ", 1)[0] == str(cores[0])
+
+
+def test_a_claim_pins_the_threads_started_before_it(tmp_path: Path) -> None:
+    """A Ray worker's own threads run before its task claims a core: they are pinned with it,
+    not left free to run on the other runs' cores."""
+    import sys
+
+    code = ("import sys, threading; from pathlib import Path; "
+            "from sorl.experiments.run.cores import claim_core, unpinned_threads; "
+            "ev = threading.Event(); ts = [threading.Thread(target=ev.wait) for _ in range(3)]; "
+            "[t.start() for t in ts]; c = claim_core(Path(sys.argv[1]), wait=0.0); "
+            "print(c, unpinned_threads({c}), flush=True); ev.set()")
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True,
+                         text=True, check=True).stdout.split()
+    assert out[0] != "None" and out[1] == "0", out
+
+
+def test_a_claim_waits_for_the_core_of_an_exiting_process(tmp_path: Path) -> None:
+    """The next run's task starts while the last run's worker process is still exiting with
+    its core: the new claim waits for that core rather than run unpinned beside the others."""
+    import os
+
+    cores = sorted(os.sched_getaffinity(0))
+    holders = [_claimer(tmp_path, 0.0) for _ in cores]
+    try:
+        held = []
+        for h in holders:
+            assert h.stdout is not None
+            held.append(h.stdout.readline().split(" ")[0])
+        assert sorted(held) == sorted(str(c) for c in cores)
+        late = _claimer(tmp_path, 60.0)
+        time.sleep(1.0)
+        assert late.poll() is None  # still waiting: every core is held
+        holders[-1].communicate("")  # the last holder exits, and its lock goes with it
+        assert late.stdout is not None
+        got = late.stdout.readline().split(" ", 1)
+        assert got[0] == held[-1] and got[1].strip() == f"[{held[-1]}]"
+        late.communicate("")
+    finally:
+        for h in holders:
+            if h.poll() is None:
+                h.communicate("")
 
 
 @pytest.mark.ray

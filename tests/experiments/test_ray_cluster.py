@@ -23,9 +23,9 @@ from typing import Any
 import pytest
 
 from sorl import checkpoint
-from sorl.experiments.grid import load_grid
-from sorl.experiments.runner import run_grids
-from sorl.experiments.worker import SHIP_ENV
+from sorl.experiments.plan.grid import load_grid
+from sorl.experiments.run.runner import run_grids
+from sorl.experiments.run.worker import SHIP_ENV
 from sorl.interrupt import EXIT_TERMINATED
 from sorl.runlog import read_jsonl
 from tests.experiments.conftest import MINI, pausing_grid

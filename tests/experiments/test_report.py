@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 
 from sorl.cli import main
-from sorl.experiments.grid import load_grid
-from sorl.experiments.manifest import prepare_results, write_manifest
+from sorl.experiments.plan.grid import load_grid
+from sorl.experiments.run.manifest import prepare_results, write_manifest
 from tests.experiments.conftest import MINI
 
 

@@ -7,7 +7,7 @@ import importlib.util
 import numpy as np
 import pytest
 
-from sorl.experiments import stats
+from sorl.experiments.analysis import stats
 
 REPS = 2000
 

@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 
 from sorl.cli import main
-from sorl.experiments.grid import GridError, load_grid
-from sorl.experiments.manifest import prepare_results, write_manifest
+from sorl.experiments.plan.grid import GridError, load_grid
+from sorl.experiments.run.manifest import prepare_results, write_manifest
 from tests.experiments.conftest import MINI
 from tests.experiments.test_report import _write_run
 

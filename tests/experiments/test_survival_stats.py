@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.stats import norm
 
-from sorl.experiments import survival_stats as ss
+from sorl.experiments.analysis import survival_stats as ss
 
 H = 10
 # X converges at 2, 4, 4; two runs never (censored at H). Y converges at 6 and 8; three never.

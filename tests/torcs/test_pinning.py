@@ -1,5 +1,5 @@
 """A grid worker and its simulator share the worker's cores: ``sorl reproduce`` pins each local
-worker with ``os.sched_setaffinity`` (``sorl.experiments.worker.execute_run``) before it builds
+worker with ``os.sched_setaffinity`` (``sorl.experiments.run.worker.execute_run``) before it builds
 its env, and every ``torcs-bin`` the env launches (one per episode) inherits that set."""
 
 from __future__ import annotations

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from sorl.cli.reproduce import report_main
-from sorl.experiments.clips import decisive_steps
+from sorl.experiments.report.clips import decisive_steps
 from sorl.video import read_video
 
 pytestmark = pytest.mark.torcs

@@ -1,5 +1,5 @@
-"""What every ``sorl`` command's parsing shares: one-line usage errors, ``--video`` and
-``--clip``."""
+"""What every ``sorl`` command shares: one-line usage errors, ``--video`` and ``--clip``, and
+the recorder behind ``--video``."""
 
 from __future__ import annotations
 
@@ -7,7 +7,10 @@ import argparse
 import math
 import sys
 from pathlib import Path
-from typing import NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn
+
+if TYPE_CHECKING:
+    from sorl.video import EpisodeRecorder
 
 
 class Parser(argparse.ArgumentParser):
@@ -45,3 +48,24 @@ def clip(text: str) -> tuple[float, float]:
         raise argparse.ArgumentTypeError(f"expected FROM:TO metres with 0 <= FROM < TO "
                                          f"(e.g. 930:1030), not {text!r}")  # fmt: skip
     return lo, hi
+
+
+class Recording:
+    """``--video``'s recorder for one command (``recorder``: None without ``--video``), with one
+    way out: leaving the ``with`` normally finishes its files (``videos``: path, frames, fps,
+    AVOID frames of each), leaving it by an error or a stop deletes them half-written."""
+
+    def __init__(self) -> None:
+        self.recorder: EpisodeRecorder | None = None
+        self.videos: list[dict[str, Any]] = []
+
+    def __enter__(self) -> Recording:
+        return self
+
+    def __exit__(self, exc_type: Any, *_: Any) -> None:
+        if self.recorder is None:
+            return
+        if exc_type is None:
+            self.videos = self.recorder.close()
+        else:
+            self.recorder.abort()

@@ -13,7 +13,7 @@ from sorl.errors import SorlError
 def reproduce_main(argv: list[str]) -> int:
     """``sorl reproduce GRID|all|GRID.toml [--preset P] [--seeds N] [--results DIR]
     [--workers N] [--ray ADDRESS|auto|local]``; the grid names are the files of experiments/."""
-    from sorl.experiments.grid import grid_names, grid_titles, grids_in_all
+    from sorl.experiments.plan.grid import grid_names, grid_titles, grids_in_all
 
     names, in_all = grid_names(), grids_in_all()
     listed = "; ".join(f"{n} ({t})" for n, t in grid_titles().items())
@@ -67,21 +67,21 @@ def reproduce_main(argv: list[str]) -> int:
         p.error("--workers must be >= 1")
     import time
 
-    from sorl.experiments import budget as bud
+    from sorl.experiments.run import budget as bud
 
     try:
         stop_at = (time.time() + bud.parse_duration(ns.time_budget) if ns.time_budget
                    else bud.parse_until(ns.until) if ns.until else 0.0)
     except bud.BudgetError as e:
         return fail("sorl reproduce", e)
-    from sorl.experiments.grid import load_grids
-    from sorl.experiments.runner import command_line, run_grids
+    from sorl.experiments.plan.grid import load_grids
+    from sorl.experiments.run.runner import command_line, run_grids
 
     try:
         grids = load_grids(ns.grid, ns.preset, ns.seeds)
 
         def rate() -> float:
-            from sorl.experiments.speed import matmul_rate
+            from sorl.experiments.run.speed import matmul_rate
 
             return matmul_rate()
 
@@ -93,7 +93,8 @@ def reproduce_main(argv: list[str]) -> int:
                         progress=not ns.no_progress, rate_fn=rate,
                         commit=ns.commit or ns.commit_checkpoints, carry=ns.commit_checkpoints,
                         reuse=tuple(Path(d) for d in ns.reuse), pin=not ns.no_pin,
-                        stop_at=stop_at, rates_from=tuple(Path(d) for d in ns.rates_from))
+                        budget=bud.TimeBudget(stop_at=stop_at, rates_from=tuple(
+                            Path(d) for d in ns.rates_from)))
     except SorlError as e:
         return fail("sorl reproduce", e)
     except KeyboardInterrupt:
@@ -111,7 +112,7 @@ def reproduce_main(argv: list[str]) -> int:
                  "(pessimistic): run the same command again to go on" if res.undone else ""),
               file=sys.stderr)
     if not ns.no_report:
-        from sorl.experiments.report import write_report
+        from sorl.experiments.report.build import write_report
 
         try:
             path = write_report(Path(ns.results))
@@ -119,7 +120,7 @@ def reproduce_main(argv: list[str]) -> int:
             return fail("sorl reproduce", e)
         print(f"sorl reproduce: report in {path}", file=sys.stderr)
     if ns.commit or ns.commit_checkpoints:
-        from sorl.experiments.commits import commit_paths, result_paths
+        from sorl.experiments.run.commits import commit_paths, result_paths
 
         err = commit_paths(result_paths(Path(ns.results)), f"results: {Path(ns.results).name}")
         if err:
@@ -139,7 +140,7 @@ def report_main(argv: list[str]) -> int:
                         "(Xvfb) for a GIF of the decisive part of the track (a minute or two "
                         "per variant)")  # fmt: skip
     ns = p.parse_args(argv)
-    from sorl.experiments.report import write_report
+    from sorl.experiments.report.build import write_report
 
     try:
         path = write_report(Path(ns.results), reps=ns.reps, gifs=ns.gifs)

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from sorl.cli.common import Parser, clip, video_path
+from sorl.cli.common import Parser, Recording, clip, video_path
 
 __all__ = ["main"]
 
@@ -321,50 +321,48 @@ def _drive_rendered(track: Any, policy: Any, args: argparse.Namespace) -> int:
     except (TorcsNotInstalled, render.RenderError) as exc:
         print(f"sorl torcs: error: {exc}", file=sys.stderr)
         return 1
-    recorder = None
     shots: list[Path] = []
-    try:
-        if args.video:
-            from sorl.video import recorder_for
-
-            recorder = recorder_for(env, args.video, getattr(policy, "agent", None),
-                                    title=f"{args.policy} on {track.id}", clip=args.clip)
-            if args.action_mode == "2d":
-                recorder.action_names = ("steer", "pedal")
-        t_start = time.perf_counter()
+    with Recording() as rec:
+        recorder = None
         try:
-            obs, info = env.reset()
-        except SimulatorError as exc:
-            where = ""
-            if out is not None and env.menu_frames:
-                for i, img in enumerate(env.menu_frames):
-                    img.save(out / f"menu_{i}.png")
-                where = f" (menu screens seen: {out}/menu_*.png)"
-            print(f"sorl torcs: error: {exc}{where}", file=sys.stderr)
-            return 1
-        startup = time.perf_counter() - t_start
+            if args.video:
+                from sorl.video import recorder_for
 
-        def shot(step: int) -> None:
-            if out is not None:
-                p = out / f"step_{step:05d}.png"
-                Image.fromarray(env.render()).save(p)
-                shots.append(p)
+                recorder = rec.recorder = recorder_for(
+                    env, args.video, getattr(policy, "agent", None),
+                    title=f"{args.policy} on {track.id}", clip=args.clip)
+                if args.action_mode == "2d":
+                    recorder.action_names = ("steer", "pedal")
+            t_start = time.perf_counter()
+            try:
+                obs, info = env.reset()
+            except SimulatorError as exc:
+                where = ""
+                if out is not None and env.menu_frames:
+                    for i, img in enumerate(env.menu_frames):
+                        img.save(out / f"menu_{i}.png")
+                    where = f" (menu screens seen: {out}/menu_*.png)"
+                print(f"sorl torcs: error: {exc}{where}", file=sys.stderr)
+                return 1
+            startup = time.perf_counter() - t_start
 
-        def after_step(steps: int, done: bool) -> None:
-            if steps % every == 0 or done:
-                shot(steps)
+            def shot(step: int) -> None:
+                if out is not None:
+                    p = out / f"step_{step:05d}.png"
+                    Image.fromarray(env.render()).save(p)
+                    shots.append(p)
 
-        shot(0)
-        if recorder is not None:
-            recorder.reset(0, obs, info)
-        ep = _episode(env, obs, policy, after_step, recorder)
-    except BaseException:
-        if recorder is not None:
-            recorder.abort()
-        raise
-    finally:
-        env.close()
-    videos = recorder.close() if recorder is not None else []
+            def after_step(steps: int, done: bool) -> None:
+                if steps % every == 0 or done:
+                    shot(steps)
+
+            shot(0)
+            if recorder is not None:
+                recorder.reset(0, obs, info)
+            ep = _episode(env, obs, policy, after_step, recorder)
+        finally:
+            env.close()
+    videos = rec.videos
     _summary(track, args, ep)
     print(f"startup      {startup:.1f} s (Xvfb, TORCS menus, race loading, handshake)")
     print(f"wall         {ep.wall:.2f} s ({ep.steps / ep.wall:.0f} steps/s, "

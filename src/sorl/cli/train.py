@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
 
 from sorl import interrupt
-from sorl.cli.common import Parser, clip, video_path
+from sorl.cli.common import Parser, Recording, clip, video_path
 from sorl.config import TrainConfig, coerce, field_docs, load_toml, merge, validate
 from sorl.errors import ConfigError, NonFiniteLossError, SorlError
 
@@ -75,7 +75,7 @@ def _config_file(path: str) -> dict[str, Any]:
     data = load_toml(path)
     if "include" not in data:
         return data
-    from sorl.experiments.grid import GridError, train_config_file
+    from sorl.experiments.plan.recipes import GridError, train_config_file
 
     try:
         return train_config_file(path, data)
@@ -253,24 +253,21 @@ def evaluate_main(argv: list[str]) -> int:
     cfg = payload["config"]
     render = {"render_mode": "rgb_array"} if ns.video else {}
     env = api.make_env(cfg.env, **cfg.env_kwargs, **render)
-    recorder = None
-    try:
-        agent = api.load(ns.run_dir, env)
-        if ns.gate and "gated" not in agent.eval_modes:
-            p.error(f"--gate needs a survival agent; {cfg.algo} has no gate")
-        if ns.video:
-            from sorl.video import recorder_for
+    with Recording() as rec:
+        try:
+            agent = api.load(ns.run_dir, env)
+            if ns.gate and "gated" not in agent.eval_modes:
+                p.error(f"--gate needs a survival agent; {cfg.algo} has no gate")
+            if ns.video:
+                from sorl.video import recorder_for
 
-            recorder = recorder_for(env, ns.video, agent, title=f"{cfg.algo} seed {cfg.seed}",
-                                    clip=ns.clip)  # fmt: skip
-        ev = api.evaluate(agent, env, ns.episodes, gate=ns.gate, seed=ns.seed, observer=recorder)
-    except BaseException:
-        if recorder is not None:
-            recorder.abort()
-        raise
-    finally:
-        env.close()
-    videos = recorder.close() if recorder is not None else []
+                rec.recorder = recorder_for(env, ns.video, agent,
+                                            title=f"{cfg.algo} seed {cfg.seed}", clip=ns.clip)
+            ev = api.evaluate(agent, env, ns.episodes, gate=ns.gate, seed=ns.seed,
+                              observer=rec.recorder)
+        finally:
+            env.close()
+    videos = rec.videos
     if ns.json:
         out = {"run": str(ns.run_dir), "algo": cfg.algo, "env": cfg.env, **ev}
         if videos:

@@ -22,7 +22,7 @@ from typing import Any
 
 from sorl.checkpoint import write_bytes_atomic
 from sorl.errors import SorlError
-from sorl.experiments.grid import TRACKS
+from sorl.experiments.plan.grid import TRACKS
 
 FILE = "generalisation.json"
 REFERENCE_KMH = 80.0

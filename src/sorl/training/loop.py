@@ -69,6 +69,7 @@ def run(
     evals = Evaluations(agent, eval_env if eval_env is not None else env, prog, evals_log,
                         scalars, traces, lambda: ckpts.save(records.FIRST_PASS),
                         read_jsonl(evals_log.path) if resume else [])  # fmt: skip
+    logs = (monitor, scalars, episodes_log, evals_log)  # what _close closes, in this order
     t0 = time.perf_counter() - prog.wall_s
     last_eval: dict[str, Any] | None = prog.last_eval
     try:
@@ -102,16 +103,16 @@ def run(
             prog.done = True
     except NonFiniteLossError:
         # the agent's state is poisoned: the last good checkpoint stays as it is
-        _close(prog, t0, None, (monitor, scalars, episodes_log, evals_log))
+        _close(prog, t0, None, logs)
         raise
     except BaseException as e:
         # A stop (Ctrl-C, SIGTERM) or whatever killed the run (a simulator that cannot be
         # restarted, a full disk, a bug): the work done so far is kept, the state consistent.
         if isinstance(e, KeyboardInterrupt):
             prog.stop_reason = "interrupted"
-        _close(prog, t0, ckpts, (monitor, scalars, episodes_log, evals_log), error=e)
+        _close(prog, t0, ckpts, logs, error=e)
         raise
-    _close(prog, t0, ckpts, (monitor, scalars, episodes_log, evals_log))
+    _close(prog, t0, ckpts, logs)
     return _summary(agent, prog, rd)
 
 

@@ -9,10 +9,10 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from sorl.experiments import metrics, stats
-from sorl.experiments import paired_stats as pst
-from sorl.experiments import survival_stats as ss
-from sorl.experiments.loading import Run, VariantData
+from sorl.experiments.analysis import metrics, stats
+from sorl.experiments.analysis import paired_stats as pst
+from sorl.experiments.analysis import survival_stats as ss
+from sorl.experiments.analysis.loading import Run, VariantData
 
 
 def claim_verdicts(claims: list[dict[str, Any]], variants: dict[str, VariantData],
@@ -100,7 +100,7 @@ def run_event(r: Run, endpoint: str, horizon: int, escape_m: float | None
     """(the episode of the run's endpoint event, True), or (``horizon``, False) when it did
     not happen by the horizon H: "converged", the convergence metric (the first evaluation that
     survives and reaches R*); "escape", the first ungated evaluation that raced at least
-    ``escape_m`` metres (:func:`sorl.experiments.metrics.escape_episode`)."""
+    ``escape_m`` metres (:func:`sorl.experiments.analysis.metrics.escape_episode`)."""
     if endpoint == "converged":
         ep = int(r.m["convergence_episode"])
         ok = bool(r.m["converged"]) and ep <= horizon

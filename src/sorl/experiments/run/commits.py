@@ -8,7 +8,7 @@ from __future__ import annotations
 import subprocess
 from pathlib import Path
 
-from sorl.experiments.manifest import MANIFEST, ResultsError
+from sorl.experiments.run.manifest import MANIFEST, ResultsError
 
 
 def git_toplevel(path: Path) -> Path:
@@ -30,8 +30,8 @@ def git_toplevel(path: Path) -> Path:
 def result_paths(results: Path, run_dir: Path | None = None) -> list[Path]:
     """The files of ``results`` to keep in git: the manifest, the report and its figures, and
     each run's (or only ``run_dir``'s) result files
-    (:func:`sorl.experiments.worker.result_files`)."""
-    from sorl.experiments.worker import result_files
+    (:func:`sorl.experiments.run.worker.result_files`)."""
+    from sorl.experiments.run.worker import result_files
 
     paths = [p for p in (results / MANIFEST, results / "report.md") if p.exists()]
     if run_dir is None:

@@ -12,7 +12,7 @@ from typing import Any
 
 def git_commit(cwd: Path | None = None) -> str:
     """``git rev-parse HEAD`` of the source tree (with ``-dirty`` if it has changes)."""
-    root = cwd or Path(__file__).resolve().parents[3]
+    root = cwd or Path(__file__).resolve().parents[4]
     try:
         sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
                              text=True, timeout=10).stdout.strip()
@@ -43,7 +43,7 @@ def code_hash() -> str:
     checkout (a Ray node may have it from a wheel)."""
     import hashlib
 
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     h = hashlib.sha256()
     for p in sorted(root.rglob("*.py")):
         h.update(p.relative_to(root).as_posix().encode() + b"\0" + p.read_bytes() + b"\0")

@@ -17,6 +17,7 @@ from typing import Any
 from sorl import interrupt
 from sorl.checkpoint import write_bytes_atomic
 from sorl.experiments.generalise import converged
+from sorl.training.records import DEADLINE
 
 #: The small files of a run that are its results: what travels back from a Ray node without the
 #: shared results dir, what ``--reuse`` copies and ``--commit`` commits (with the traces).
@@ -64,18 +65,20 @@ def execute_run(task: dict[str, Any]) -> dict[str, Any]:
         interrupt.sigterm_as_interrupt(sigint_even_if_ignored=True, forwarded=True)
     if task.get("code"):
         from sorl.errors import SorlError
-        from sorl.experiments.facts import code_hash
+        from sorl.experiments.run.facts import code_hash
 
         if (have := code_hash()) != task["code"]:
             raise SorlError(f"this node runs sorl {have}, the driver sorl {task['code']} "
                             "(content hashes): install the driver's sorl here")
     # before JAX starts: XLA sizes its thread pool to the cores this process may use
     if task.get("claim_core"):
-        from sorl.experiments.cores import claim_core
+        from sorl.experiments.run.cores import claim_core
 
         claim_core()
     elif task.get("cpus") and hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, task["cpus"])
+        from sorl.experiments.run.cores import pin_threads
+
+        pin_threads(set(task["cpus"]))
     rd = Path(task["run_dir"])
     ship = False
     if task.get("token"):
@@ -167,7 +170,7 @@ def _train(rd: Path, config: dict[str, Any], task: dict[str, Any]) -> dict[str, 
 
     from sorl.api import agent_from_config, make_env, train
     from sorl.config import TrainConfig, from_dict, validate
-    from sorl.experiments.speed import flops_per_update
+    from sorl.experiments.run.speed import flops_per_update
 
     cfg = validate(dataclasses.replace(from_dict(TrainConfig, config), run_dir=str(rd)))
     resume = (rd / "config.toml").exists() or (rd / "checkpoints" / "latest.pkl").exists()
@@ -191,10 +194,19 @@ def _train(rd: Path, config: dict[str, Any], task: dict[str, Any]) -> dict[str, 
              "cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
              else os.cpu_count(), "machine_cores": os.cpu_count()}
     (rd / "speed.json").write_text(json.dumps(speed) + "\n")
-    if task.get("generalise") and converged(summary):
+    if generalise_now(task, summary):
         # now, while the checkpoint is on this machine: it is not committed
         _generalise(rd, tuple(task["generalise"]))
     return summary
+
+
+def generalise_now(task: dict[str, Any], summary: dict[str, Any]) -> bool:
+    """Whether the run that just returned ``summary`` is evaluated on its grid's unseen tracks
+    now: it converged and is complete. One stopped at a time budget (``stop_reason``
+    ``deadline``) has no ``summary.json`` yet, even after a first pass: it is evaluated when it
+    ends, in a later piece."""
+    return (bool(task.get("generalise")) and summary.get("stop_reason") != DEADLINE
+            and converged(summary))
 
 
 def _generalise(rd: Path, tracks: tuple[str, ...]) -> None:

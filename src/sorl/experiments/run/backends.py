@@ -1,7 +1,7 @@
 """Where a grid's runs execute: a local spawn-context process pool (each worker pinned to its
-own cores, :func:`sorl.experiments.cores.cpu_slots`) or Ray tasks on a cluster (each pinned to
-a free core of its machine, :func:`sorl.experiments.cores.claim_core`). Both run
-:func:`sorl.experiments.worker.execute_run`, one run per fresh process."""
+own cores, :func:`sorl.experiments.run.cores.cpu_slots`) or Ray tasks on a cluster (each pinned to
+a free core of its machine, :func:`sorl.experiments.run.cores.claim_core`). Both run
+:func:`sorl.experiments.run.worker.execute_run`, one run per fresh process."""
 
 from __future__ import annotations
 
@@ -69,7 +69,7 @@ class LocalBackend(Backend):
                                       max_tasks_per_child=1)
 
     def submit(self, task: dict[str, Any]) -> Any:
-        from sorl.experiments.worker import execute_run
+        from sorl.experiments.run.worker import execute_run
 
         task = {**task, "sigterm": True}  # checkpoint on SIGTERM and on the forwarded stop
         try:
@@ -147,7 +147,7 @@ def node_facts() -> dict[str, Any]:
     import platform
 
     from sorl.envs.torcs.launcher import problems
-    from sorl.experiments.facts import code_hash
+    from sorl.experiments.run.facts import code_hash
 
     return {"host": platform.node(), "code": code_hash(), "torcs": not problems()}
 
@@ -287,7 +287,7 @@ class RayBackend(Backend):
         self.workers = workers or max(1, int(total.get("CPU", 1)))
         from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
-        from sorl.experiments.worker import execute_run
+        from sorl.experiments.run.worker import execute_run
 
         here = ray.get_runtime_context().get_node_id()
         self.inbox = ray.remote(num_cpus=0)(Inbox).options(
@@ -301,7 +301,7 @@ class RayBackend(Backend):
         grid with TORCS runs (one line each)."""
         from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
-        from sorl.experiments.facts import code_hash
+        from sorl.experiments.run.facts import code_hash
 
         ray = self.ray
         self.code = code_hash()
@@ -337,7 +337,7 @@ class RayBackend(Backend):
     def _seed(self, run_dir: Path) -> Any:
         """The run's files on the driver (a retry resumes from its checkpoint), in the object
         store for a node that cannot see them; None for a run without a checkpoint."""
-        from sorl.experiments.worker import run_files
+        from sorl.experiments.run.worker import run_files
 
         if not (run_dir / "checkpoints" / "latest.pkl").exists():
             return None

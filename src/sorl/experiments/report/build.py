@@ -1,10 +1,10 @@
 """``sorl report RESULTS_DIR``: the report (``report.md``) and its figures from a results dir.
 
-Everything shown is computed from the run directories (:mod:`sorl.experiments.loading`) with
-:mod:`sorl.experiments.metrics` and :mod:`sorl.experiments.stats`; the manifest says which runs
-belong to which grid and variant. Only complete runs (``summary.json``) enter the statistics;
-failed and unfinished runs are listed as such. The verdicts: :mod:`sorl.experiments.claims`;
-the figures: :mod:`sorl.experiments.figures`; the tables: :mod:`sorl.experiments.tables`.
+Everything shown is computed from the run directories (:mod:`~sorl.experiments.analysis.loading`)
+with :mod:`~sorl.experiments.analysis.metrics` and :mod:`~sorl.experiments.analysis.stats`; the
+manifest says which runs belong to which grid and variant. Only complete runs (``summary.json``)
+enter the statistics; failed and unfinished runs are listed as such. The verdicts:
+:mod:`~sorl.experiments.analysis.claims`; the figures and tables: :mod:`.figures`, :mod:`.tables`.
 """
 
 from __future__ import annotations
@@ -14,11 +14,11 @@ from pathlib import Path
 from typing import Any
 
 from sorl.errors import SorlError
-from sorl.experiments import stats
-from sorl.experiments.claims import claim_verdicts
-from sorl.experiments.clips import clip_lines, write_gifs
-from sorl.experiments.facts import git_commit, machine
-from sorl.experiments.figures import (
+from sorl.experiments.analysis import stats
+from sorl.experiments.analysis.claims import claim_verdicts
+from sorl.experiments.analysis.loading import FROZEN_K, VariantData, load_results
+from sorl.experiments.report.clips import clip_lines, write_gifs
+from sorl.experiments.report.figures import (
     CORNER_RADIUS_M,
     fig_convergence,
     fig_curves,
@@ -29,9 +29,7 @@ from sorl.experiments.figures import (
     fig_track_map,
     track_geometry,
 )
-from sorl.experiments.loading import FROZEN_K, VariantData, load_results
-from sorl.experiments.manifest import ResultsError
-from sorl.experiments.tables import (
+from sorl.experiments.report.tables import (
     fmt,
     generalisation_rows,
     marks_table,
@@ -43,6 +41,8 @@ from sorl.experiments.tables import (
     survival_lines,
     variant_table,
 )
+from sorl.experiments.run.facts import git_commit, machine
+from sorl.experiments.run.manifest import ResultsError
 
 #: A results directory's plain-words reading of its report, shown under the claims when present.
 FINDINGS = "FINDINGS.md"

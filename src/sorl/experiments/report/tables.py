@@ -9,8 +9,8 @@ from typing import Any
 
 import numpy as np
 
-from sorl.experiments import metrics, stats
-from sorl.experiments.claims import (
+from sorl.experiments.analysis import metrics, stats
+from sorl.experiments.analysis.claims import (
     claim_variants,
     endpoint_name,
     p_value,
@@ -18,8 +18,8 @@ from sorl.experiments.claims import (
     runs_done,
     survival_comparisons,
 )
-from sorl.experiments.figures import fig_km
-from sorl.experiments.loading import Run, VariantData
+from sorl.experiments.analysis.loading import Run, VariantData
+from sorl.experiments.report.figures import fig_km
 
 
 def fmt(x: float, digits: int = 2) -> str:
@@ -178,7 +178,7 @@ EVENT = {"escape": "escaped", "converged": "converged"}
 def paired_figures(gname: str, c: dict[str, Any], variants: dict[str, VariantData],
                    figs: Path) -> list[str]:
     """A paired claim's Kaplan-Meier figure per endpoint: P(no event yet) per arm over the
-    complete runs, the time to the event censored at H (:func:`sorl.experiments.claims.
+    complete runs, the time to the event censored at H (:func:`sorl.experiments.analysis.claims.
     run_event`)."""
     names = claim_variants(c)
     if any(not variants[n].done for n in names):
@@ -242,7 +242,7 @@ def run_bound_s(r: Run, rate: float, concurrent: int) -> float:
     """The run's lower bound: updates × FLOPs per update ÷ (matmul rate × the machine share it
     had). The run's own ``speed.json`` gives the rate and share when it has them (runs since
     they were recorded); otherwise ``rate`` and ``concurrent`` runs sharing the machine."""
-    from sorl.experiments.speed import lower_bound_s
+    from sorl.experiments.run.speed import lower_bound_s
 
     sp = r.speed
     rate = float(sp.get("matmul_flops") or rate)
@@ -295,7 +295,7 @@ def frozen_cell(r: Run) -> str:
 def runs_table(grids: dict[str, dict[str, VariantData]]) -> list[str]:
     """Every planned run once, by id, with what it is (its ``grid:variant`` names and seed),
     its state, the episodes it logged and whether it froze (its last
-    :data:`~sorl.experiments.loading.FROZEN_K` or more evaluations after exploration ended
+    :data:`~sorl.experiments.analysis.loading.FROZEN_K` or more evaluations after exploration ended
     drove one trajectory): the run id names only algorithm, reward, label and seed, so two
     arms of a grid can look alike (docs/reproduce.md, "Run ids")."""
     rows = ["| run id | grid:variant | seed | state | episodes | frozen |",

@@ -10,7 +10,6 @@ over the recipe's. Every field is checked strictly: an unknown field or a bad va
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import hashlib
 import json
@@ -21,10 +20,26 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from sorl.errors import ConfigError, SorlError
+from sorl.errors import ConfigError
+from sorl.experiments.plan.recipes import deep_merge, read_toml, with_includes
+from sorl.experiments.plan.schema import (
+    CLAIM_KEYS,
+    CLAIM_KINDS,
+    CORRECTIONS,
+    OWNED,
+    PAIRED_ENDPOINTS,
+    PAIRINGS,
+    PRESET_KEYS,
+    RULED,
+    TOP,
+    VARIANT_KEYS,
+    GridError,
+    check_keys,
+    check_type,
+)
 
 #: Where the named grids live: the source tree's ``experiments/`` (an editable install).
-GRIDS_DIR = Path(__file__).resolve().parents[3] / "experiments"
+GRIDS_DIR = Path(__file__).resolve().parents[4] / "experiments"
 
 
 def _grids_dir() -> Path:
@@ -63,56 +78,6 @@ def grid_titles() -> dict[str, str]:
         out[n] = str(raw.get("title", n))
     return out
 
-# Top-level keys a grid file (and a preset, except name/variant/claim/preset) may hold.
-_TOP = {
-    "name": str,
-    "title": str,
-    "include": str,
-    "in_all": bool,
-    "env": str,
-    "env_kwargs": dict,
-    "seeds": int,
-    "first_seed": int,
-    "pairing": str,
-    "code": str,
-    "episodes": int,
-    "eval_every": int,
-    "eval_episodes": int,
-    "confirm_evals": int,
-    "trace_every": int,
-    "checkpoint_every": int,
-    "generalise": list,
-    "target": (dict, float, int),
-    "target_at": dict,
-    "settings": dict,
-    "variant": list,
-    "claim": list,
-    "preset": dict,
-}
-# ``pairing`` belongs with the claims that use it: the grid file's own, not a preset's or a
-# recipe's.
-_PRESET_KEYS = set(_TOP) - {"name", "variant", "claim", "preset", "title", "include", "in_all",
-                            "pairing"}
-# What a recipe (an included file) may hold: the shared setting, not what names a grid.
-_RECIPE_KEYS = set(_TOP) - {"name", "title", "variant", "claim", "in_all", "pairing", "code"}
-_VARIANT_KEYS = {"name", "algo", "reward", "settings", "label"}
-_CLAIM_KEYS = {"id", "text", "kind", "pairs", "variants", "baseline", "alpha", "correction",
-               "endpoints", "escape_m"}
-_CLAIM_KINDS = ("faster", "insensitive", "survival", "paired")
-_CORRECTIONS = ("holm", "none")
-#: How the arms of a grid are paired (``pairing``): "seed", the runs of one seed (their random
-#: streams are shared, docs/survival.md) form a pair.
-_PAIRINGS = ("seed",)
-#: The endpoints a ``paired`` claim may test (docs/metrics.md, "Paired design").
-PAIRED_ENDPOINTS = ("escape", "converged")
-# Claim kinds whose verdict rule (alpha, correction) is fixed in the grid file.
-_RULED = ("survival", "paired")
-# Settings the grid structure owns: giving them in [settings] would silently fight the grid.
-_OWNED = {
-    "algo", "env", "env_kwargs", "seed", "episodes", "steps", "run_dir", "eval_every",
-    "eval_episodes", "stop_after_evals", "stop_return", "trace_every", "checkpoint_every",
-    "progress", "tensorboard", "log_every_s", "stop_at_unix",
-}  # fmt: skip
 # Bookkeeping settings added after results were committed: left out of the run ids and the plan
 # hash, so those results stay valid (a new setting would otherwise change every hash).
 _ADDED_BOOKKEEPING = (
@@ -129,10 +94,6 @@ _ADDED_SETTINGS = (
 #: The protocol's unseen tracks (docs/results/confirm/PROTOCOL.md): road tracks none of the
 #: grids trains on; a TORCS grid's default ``generalise``.
 TRACKS = ("road/alpine-1", "road/e-track-2", "road/e-track-3", "road/spring", "road/wheel-2")
-
-
-class GridError(SorlError, ValueError):
-    """A grid file is missing, malformed, or has an unknown field or a bad value."""
 
 
 @dataclass(frozen=True)
@@ -175,7 +136,7 @@ class Claim:
         """What the plan hash sees: the rule fields only where they mean something, so that
         grids written before them keep their hash."""
         d = dataclasses.asdict(self)
-        if self.kind not in _RULED:
+        if self.kind not in RULED:
             d.pop("alpha")
             d.pop("correction")
         if self.kind != "paired":
@@ -385,35 +346,6 @@ def grid_path(name: str) -> Path:
     return p
 
 
-def _check_type(where: str, key: str, value: Any, tp: Any) -> None:
-    tps = tp if isinstance(tp, tuple) else (tp,)
-    ok = isinstance(value, tps) and not (isinstance(value, bool) and bool not in tps)
-    if not ok:
-        names = " or ".join(t.__name__ for t in tps)
-        raise GridError(f"{where}: {key} must be {names}, got {value!r}")
-
-
-def _check_keys(where: str, data: dict[str, Any], known: set[str]) -> None:
-    for k in data:
-        if k not in known:
-            raise GridError(f"{where}: unknown field {k!r}; known: {', '.join(sorted(known))}")
-
-
-def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
-    """``over`` merged into a copy of ``base``: tables key by key, anything else replaced.
-
-    Not :func:`sorl.config.merge`: that one builds a TrainConfig, normalises ``-`` in keys and
-    replaces ``env_kwargs`` whole, whereas a preset's or a grid's ``env_kwargs`` (``{
-    max_episode_steps = 200 }``) must keep the recipe's other keys (``track``)."""
-    out = copy.deepcopy(base)
-    for k, v in over.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _deep_merge(out[k], v)
-        else:
-            out[k] = copy.deepcopy(v)
-    return out
-
-
 def load_grid(name: str, preset: str = "paper", seeds: int | None = None) -> Grid:
     """Read and validate grid ``name`` (or a path) with ``preset`` applied; ``seeds`` overrides.
 
@@ -421,22 +353,22 @@ def load_grid(name: str, preset: str = "paper", seeds: int | None = None) -> Gri
     """
     path = grid_path(name)
     raw_bytes = path.read_bytes()
-    raw = _read_toml(path, raw_bytes, "grid file")
+    raw = read_toml(path, raw_bytes, "grid file")
     where = path.name
-    _check_keys(where, raw, set(_TOP))
+    check_keys(where, raw, set(TOP))
     for k, v in raw.items():
-        _check_type(where, k, v, _TOP[k])
-    raw, includes = _with_includes(path, raw, (path,))
+        check_type(where, k, v, TOP[k])
+    raw, includes = with_includes(path, raw, (path,))
     presets = raw.get("preset", {})
     for pname, pdata in presets.items():
-        _check_type(where, f"preset.{pname}", pdata, dict)
-        _check_keys(f"{where}: [preset.{pname}]", pdata, _PRESET_KEYS)
+        check_type(where, f"preset.{pname}", pdata, dict)
+        check_keys(f"{where}: [preset.{pname}]", pdata, PRESET_KEYS)
         for k, v in pdata.items():
-            _check_type(f"{where}: [preset.{pname}]", k, v, _TOP[k])
+            check_type(f"{where}: [preset.{pname}]", k, v, TOP[k])
     if preset not in presets:
         raise GridError(f"{where}: unknown preset {preset!r}; this grid has "
                         f"{', '.join(presets) or 'none'}")
-    data = _deep_merge({k: v for k, v in raw.items() if k != "preset"}, presets[preset])
+    data = deep_merge({k: v for k, v in raw.items() if k != "preset"}, presets[preset])
     for req in ("name", "env", "variant", "target"):
         if req not in data:
             raise GridError(f"{where}: missing field {req!r}")
@@ -458,7 +390,7 @@ def load_grid(name: str, preset: str = "paper", seeds: int | None = None) -> Gri
             raise GridError(f"--seeds must be >= 1, got {seeds}")
         ints["seeds"] = (seeds, 1)
     settings = data.get("settings", {})
-    owned = sorted(set(settings) & _OWNED)
+    owned = sorted(set(settings) & OWNED)
     if owned:
         raise GridError(f"{where}: settings.{owned[0]} is set by the grid itself; use the "
                         "top-level field (or remove it)")
@@ -482,8 +414,8 @@ def load_grid(name: str, preset: str = "paper", seeds: int | None = None) -> Gri
                             f"{key!r} entry (R* per reward)")
     claims = [_claim(where, i, c, set(names)) for i, c in enumerate(data.get("claim", []))]
     pairing = data.get("pairing")
-    if pairing is not None and pairing not in _PAIRINGS:
-        raise GridError(f"{where}: pairing must be one of {', '.join(_PAIRINGS)}, got "
+    if pairing is not None and pairing not in PAIRINGS:
+        raise GridError(f"{where}: pairing must be one of {', '.join(PAIRINGS)}, got "
                         f"{pairing!r}")
     for c in claims:
         if c.kind == "paired" and pairing != "seed":
@@ -561,89 +493,31 @@ def _generalise_tracks(where: str, data: dict[str, Any]) -> tuple[str, ...]:
     return tuple(tracks)
 
 
-def _read_toml(path: Path, data: bytes, what: str) -> dict[str, Any]:
-    try:
-        return tomllib.loads(data.decode())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise GridError(f"{what} {path} is not valid TOML ({e}); fix the syntax") from None
-
-
-def _with_includes(path: Path, raw: dict[str, Any], chain: tuple[Path, ...]
-                   ) -> tuple[dict[str, Any], list[tuple[Path, str]]]:
-    """``raw`` (the contents of ``path``) with the recipe it includes merged beneath it, and
-    every file included on the way with its sha256. ``include`` is a path relative to the file
-    that names it; a recipe may include another; ``chain`` is the files that led here."""
-    inc = raw.get("include")
-    own = {k: v for k, v in raw.items() if k != "include"}
-    if inc is None:
-        return own, []
-    top = chain[0].name
-    p = path.parent / inc
-    if not p.is_file():
-        raise GridError(f"{top}: include {inc!r} of {path.name} not found ({p}); check the path")
-    if p.resolve() in {c.resolve() for c in chain}:
-        cycle = " -> ".join(c.name for c in (*chain, p))
-        raise GridError(f"{top}: include cycle {cycle}; a recipe cannot include itself")
-    data = p.read_bytes()
-    base = _read_toml(p, data, "recipe file")
-    where = f"{top}: recipe {p.name}"
-    _check_keys(where, base, _RECIPE_KEYS)
-    for k, v in base.items():
-        _check_type(where, k, v, _TOP[k])
-    base, more = _with_includes(p, base, (*chain, p))
-    return _deep_merge(base, own), [(p, hashlib.sha256(data).hexdigest()), *more]
-
-
-def recipe_train_settings(path: str | Path, include: str) -> dict[str, Any]:
-    """The learner of the recipe ``include`` (relative to the file ``path`` that names it, as in
-    a grid file) as ``sorl train`` settings: its ``env``, ``env_kwargs`` and ``settings``. Its
-    budget, schedule, targets and presets belong to grids and are left out."""
-    path = Path(path)
-    recipe, _ = _with_includes(path, {"include": include}, (path,))
-    out: dict[str, Any] = copy.deepcopy(recipe.get("settings", {}))
-    for k in ("env", "env_kwargs"):
-        if k in recipe:
-            out[k] = copy.deepcopy(recipe[k])
-    return out
-
-
-def train_config_file(path: str | Path, data: dict[str, Any]) -> dict[str, Any]:
-    """A ``sorl train --config`` file's settings ``data`` with the recipe it ``include``s (if
-    any, :func:`recipe_train_settings`) beneath them, tables merged key by key."""
-    inc = data.get("include")
-    own = {k: v for k, v in data.items() if k != "include"}
-    if inc is None:
-        return own
-    if not isinstance(inc, str):
-        raise GridError(f"{Path(path).name}: include must be a path (a string), got {inc!r}")
-    return _deep_merge(recipe_train_settings(path, inc), own)
-
-
 def _variant(where: str, i: int, v: Any) -> Variant:
     w = f"{where}: variant[{i}]"
     if not isinstance(v, dict):
         raise GridError(f"{w} must be a table ([[variant]])")
-    _check_keys(w, v, _VARIANT_KEYS)
+    check_keys(w, v, VARIANT_KEYS)
     for req in ("name", "algo"):
         if req not in v:
             raise GridError(f"{w}: missing field {req!r}")
-        _check_type(w, req, v[req], str)
+        check_type(w, req, v[req], str)
     from sorl.config import ALGOS
 
     if v["algo"] not in ALGOS:
         raise GridError(f"{w}: algo: unknown algorithm {v['algo']!r}; choose one of "
                         f"{', '.join(ALGOS)}")
     settings = dict(v.get("settings", {}))
-    _check_type(w, "settings", settings, dict)
-    owned = sorted(set(settings) & _OWNED)
+    check_type(w, "settings", settings, dict)
+    owned = sorted(set(settings) & OWNED)
     if owned:
         raise GridError(f"{w}: settings.{owned[0]} is set by the grid itself")
     if "label" in v:
-        _check_type(w, "label", v["label"], str)
+        check_type(w, "label", v["label"], str)
         settings.setdefault("survival", {})["label"] = v["label"]
     reward = v.get("reward")
     if reward is not None:
-        _check_type(w, "reward", reward, str)
+        check_type(w, "reward", reward, str)
     return Variant(str(v["name"]), str(v["algo"]), reward, settings)
 
 
@@ -651,12 +525,12 @@ def _claim(where: str, i: int, c: Any, names: set[str]) -> Claim:
     w = f"{where}: claim[{i}]"
     if not isinstance(c, dict):
         raise GridError(f"{w} must be a table ([[claim]])")
-    _check_keys(w, c, _CLAIM_KEYS)
+    check_keys(w, c, CLAIM_KEYS)
     for req in ("id", "text", "kind"):
         if req not in c:
             raise GridError(f"{w}: missing field {req!r}")
-    if c["kind"] not in _CLAIM_KINDS:
-        raise GridError(f"{w}: kind must be one of {', '.join(_CLAIM_KINDS)}, got {c['kind']!r}")
+    if c["kind"] not in CLAIM_KINDS:
+        raise GridError(f"{w}: kind must be one of {', '.join(CLAIM_KINDS)}, got {c['kind']!r}")
     pairs = tuple(tuple(p) for p in c.get("pairs", []))
     variants = tuple(c.get("variants", []))
     baseline = str(c.get("baseline", ""))
@@ -671,9 +545,9 @@ def _claim(where: str, i: int, c: Any, names: set[str]) -> Claim:
         raise GridError(f"{w}: a 'faster' claim needs pairs = [[improved, baseline], ...]")
     if c["kind"] == "insensitive" and (len(variants) < 2 or not baseline):
         raise GridError(f"{w}: an 'insensitive' claim needs variants (>= 2) and a baseline")
-    if c["kind"] in _RULED and not pairs:
+    if c["kind"] in RULED and not pairs:
         raise GridError(f"{w}: a {c['kind']!r} claim needs pairs = [[arm, baseline], ...]")
-    if c["kind"] not in _RULED and ("alpha" in c or "correction" in c):
+    if c["kind"] not in RULED and ("alpha" in c or "correction" in c):
         raise GridError(f"{w}: alpha and correction belong to a 'survival' claim or a "
                         "'paired' one; remove them")
     endpoints, escape_m = _paired_fields(w, c)
@@ -681,8 +555,8 @@ def _claim(where: str, i: int, c: Any, names: set[str]) -> Claim:
     if isinstance(alpha, bool) or not isinstance(alpha, (int, float)) or not 0 < alpha < 1:
         raise GridError(f"{w}: alpha must be a number between 0 and 1, got {alpha!r}")
     correction = c.get("correction", "holm")
-    if correction not in _CORRECTIONS:
-        raise GridError(f"{w}: correction must be one of {', '.join(_CORRECTIONS)}, got "
+    if correction not in CORRECTIONS:
+        raise GridError(f"{w}: correction must be one of {', '.join(CORRECTIONS)}, got "
                         f"{correction!r}")
     return Claim(int(c["id"]), str(c["text"]), str(c["kind"]), pairs, variants, baseline,  # type: ignore[arg-type]
                  float(alpha), str(correction), endpoints, escape_m)

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from sorl.checkpoint import write_bytes_atomic
-from sorl.experiments.manifest import ResultsError
+from sorl.experiments.run.manifest import ResultsError
 
 CARRY = "carry"
 INDEX = "carry.json"
@@ -33,7 +33,7 @@ def _sha256(p: Path) -> str:
 
 
 def _episodes(run_dir: Path) -> int:
-    from sorl.experiments.progress import lines
+    from sorl.experiments.run.progress import lines
 
     return lines(run_dir / "episodes.jsonl")
 

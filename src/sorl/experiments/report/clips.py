@@ -21,8 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from sorl.experiments.figures import best_eval_trace, track_geometry, unwrap_start
-from sorl.experiments.loading import VariantData
+from sorl.experiments.analysis.loading import VariantData
+from sorl.experiments.report.figures import best_eval_trace, track_geometry, unwrap_start
 
 __all__ = ["LEAD_M", "TAIL_M", "clip_lines", "decisive_steps", "write_gifs"]
 

@@ -12,7 +12,7 @@ complete) and *steps per episode* the largest mean episode length of those runs 
 ``max_episode_steps`` before any is complete). A run starts only when its prediction fits in
 what is left of the budget less its stop margin (:func:`stop_margin_s`); a run in flight is told
 to stop at the first episode end after ``budget end - stop margin``. When a stopped run's
-checkpoint is carried to the next piece (:mod:`sorl.experiments.carry`), a run starts when
+checkpoint is carried to the next piece (:mod:`sorl.experiments.run.carry`), a run starts when
 :data:`CARRY_MIN_S` of training fits instead.
 """
 
@@ -42,6 +42,20 @@ STOP_SLACK_S = 30.0
 #: With carried checkpoints (``--commit-checkpoints``) a run need not end within the piece: it
 #: starts when this much training after its start-up fits (less, if that is all it has left).
 CARRY_MIN_S = 600.0
+
+
+@dataclass(frozen=True)
+class TimeBudget:
+    """A piece's budget and the constants of its prediction: ``stop_at`` the Unix time it ends
+    (0: no budget), ``startup_s`` and ``slack_s`` as :data:`STARTUP_S` and
+    :data:`STOP_SLACK_S`, ``fallback_rate`` the steps/s before a run is complete, and
+    ``rates_from`` results directories whose complete runs also inform the rates."""
+
+    stop_at: float = 0.0
+    startup_s: float = STARTUP_S
+    slack_s: float = STOP_SLACK_S
+    fallback_rate: float = FALLBACK_STEPS_PER_S
+    rates_from: tuple[Path, ...] = ()
 
 
 class BudgetError(SorlError, ValueError):

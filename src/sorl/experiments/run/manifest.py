@@ -16,7 +16,7 @@ from typing import Any
 
 from sorl.checkpoint import write_bytes_atomic
 from sorl.errors import SorlError
-from sorl.experiments.grid import Claim, Grid
+from sorl.experiments.plan.grid import Claim, Grid
 
 MANIFEST = "manifest.json"
 MANIFEST_VERSION = 1

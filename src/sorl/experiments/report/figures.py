@@ -12,9 +12,9 @@ from typing import Any
 
 import numpy as np
 
-from sorl.experiments import metrics
-from sorl.experiments import survival_stats as ss
-from sorl.experiments.loading import Run, VariantData
+from sorl.experiments.analysis import metrics
+from sorl.experiments.analysis import survival_stats as ss
+from sorl.experiments.analysis.loading import Run, VariantData
 
 
 def _plt() -> Any:

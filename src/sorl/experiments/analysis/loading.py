@@ -1,5 +1,5 @@
 """Loading a results directory for the report: each planned run's logs, summary, speed facts
-and metrics (:mod:`sorl.experiments.metrics`), grouped per grid and variant as the manifest
+and metrics (:mod:`sorl.experiments.analysis.metrics`), grouped per grid and variant as the manifest
 plans them. Only complete runs (``summary.json``) enter the statistics; failed and unfinished
 runs keep their state."""
 
@@ -13,8 +13,8 @@ from pathlib import Path
 from typing import Any
 
 from sorl import diagnostics
-from sorl.experiments import metrics
-from sorl.experiments.manifest import ResultsError, read_manifest, run_variants
+from sorl.experiments.analysis import metrics
+from sorl.experiments.run.manifest import ResultsError, read_manifest, run_variants
 from sorl.runlog import read_jsonl
 
 #: How many identical evaluations after exploration's end make a run *frozen*
