@@ -23,29 +23,29 @@ def cpu_slots(workers: int) -> list[list[int] | None]:
     return [cores[i::workers] for i in range(workers)]
 
 
+def _thread_ids() -> list[int] | None:
+    """The ids of this process's threads, None without ``/proc``."""
+    try:
+        return [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return None
+
+
 def pin_threads(cores: set[int]) -> None:
     """Pin every thread of this process to ``cores``, and the threads it starts later.
     ``sched_setaffinity(0, ...)`` pins only the calling thread: a Ray worker's own threads
     (gRPC, its event loops), started before the task runs, would stay free to run on the cores
     of the other runs."""
-    try:
-        tids = [int(t) for t in os.listdir("/proc/self/task")]
-    except OSError:  # no /proc: the calling thread, and those it starts
-        tids = [0]
-    for tid in tids:
+    for tid in _thread_ids() or []:
         with contextlib.suppress(OSError):  # a thread that ended meanwhile
             os.sched_setaffinity(tid, cores)
-    os.sched_setaffinity(0, cores)
+    os.sched_setaffinity(0, cores)  # without /proc: the calling thread, and those it starts
 
 
 def unpinned_threads(cores: set[int]) -> int:
     """How many threads of this process may run outside ``cores`` (0 without /proc)."""
-    try:
-        tids = [int(t) for t in os.listdir("/proc/self/task")]
-    except OSError:
-        return 0
     n = 0
-    for tid in tids:
+    for tid in _thread_ids() or []:
         with contextlib.suppress(OSError):
             n += os.sched_getaffinity(tid) != cores
     return n
