@@ -35,6 +35,28 @@ def _save(fig: Any, p: Path) -> Path:
 
 
 _COLOURS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#17becf"]
+#: Past this many seeds in one panel the per-seed figures take a colour each from tab20 and put
+#: their legend beside the axes: 7 repeating colours and a legend over the lines say nothing.
+_MANY_SEEDS = len(_COLOURS)
+
+
+def _seed_colour(k: int, n: int) -> str:
+    """The colour of the ``k``-th of ``n`` seeds in a per-seed panel (distinct up to 20)."""
+    if n <= _MANY_SEEDS:
+        return _COLOURS[k % len(_COLOURS)]
+    from matplotlib import colormaps
+
+    rgba = colormaps["tab20"](k % 20)
+    return "#{:02x}{:02x}{:02x}".format(*(round(255 * c) for c in rgba[:3]))
+
+
+def _seed_legend(ax: Any, n: int, loc: str = "best") -> None:
+    """A per-seed panel's legend: inside the axes for a few seeds, beside them for many."""
+    if n <= _MANY_SEEDS:
+        ax.legend(fontsize=7, loc=loc)
+    else:
+        ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0,
+                  ncol=1 if n <= 18 else 2)
 
 
 def fig_curves(gname: str, variants: dict[str, VariantData], out: Path) -> Path | None:
@@ -335,7 +357,7 @@ def fig_eval_returns(gname: str, variants: dict[str, VariantData], out: Path) ->
             x, y = _eval_points(r)
             if not x.size:
                 continue
-            c = _COLOURS[i % len(_COLOURS)]
+            c = _seed_colour(i, len(v.runs))
             f = r.m.get("frozen_episode")
             lab = f"seed {r.seed}" + (f", frozen from {f}" if f is not None else "")
             ax.plot(x, y, color=c, lw=1.0, marker=".", ms=3, label=lab)
@@ -346,7 +368,7 @@ def fig_eval_returns(gname: str, variants: dict[str, VariantData], out: Path) ->
         ax.set_xlabel("training episode")
         ax.set_ylabel("evaluation return")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="best")
+        _seed_legend(ax, len(v.runs))
     fig.suptitle("Return of every evaluation (noise-free, gate-free), per seed; dotted: frozen "
                  "from there (the same trajectory at every later evaluation)", fontsize=9)
     return _save(fig, out / f"{gname}-eval-returns.png")
@@ -394,7 +416,7 @@ def fig_episodes(gname: str, variants: dict[str, VariantData], out: Path) -> Pat
                 if np.all(np.isnan(y)):
                     continue
                 ax.plot(np.arange(len(y)), _rolling(np.nan_to_num(y)), lw=0.9,
-                        color=_COLOURS[k % len(_COLOURS)], label=f"seed {r.seed}")
+                        color=_seed_colour(k, len(v.runs)), label=f"seed {r.seed}")
             ax.set_title(f"{gname}: {v.name}, {what}", fontsize=9)
             ax.set_xlim(0, last)
             ax.set_ylabel(what + (" per episode" if what == "gate firings" else ""))
@@ -403,7 +425,7 @@ def fig_episodes(gname: str, variants: dict[str, VariantData], out: Path) -> Pat
             ax.grid(alpha=0.3)
             if i == len(rows) - 1 or not v.algo.startswith("so-"):
                 ax.set_xlabel("training episode")
-        axes[0][j].legend(fontsize=7, loc="best")
+        _seed_legend(axes[0][j], len(v.runs))
     fig.suptitle(f"Per training episode, rolling means over {ROLL} episodes, per seed", fontsize=9)
     return _save(fig, out / f"{gname}-episodes.png")
 
