@@ -45,15 +45,15 @@ def _seed_colour(k: int, n: int) -> str:
     if n <= _MANY_SEEDS:
         return _COLOURS[k % len(_COLOURS)]
     from matplotlib import colormaps
+    from matplotlib.colors import to_hex
 
-    rgba = colormaps["tab20"](k % 20)
-    return "#{:02x}{:02x}{:02x}".format(*(round(255 * c) for c in rgba[:3]))
+    return to_hex(colormaps["tab20"](k % 20))
 
 
-def _seed_legend(ax: Any, n: int, loc: str = "best") -> None:
+def _seed_legend(ax: Any, n: int) -> None:
     """A per-seed panel's legend: inside the axes for a few seeds, beside them for many."""
     if n <= _MANY_SEEDS:
-        ax.legend(fontsize=7, loc=loc)
+        ax.legend(fontsize=7, loc="best")
     else:
         ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0,
                   ncol=1 if n <= 18 else 2)
