@@ -226,7 +226,8 @@ class TrainConfig:
     traces/, and of the best evaluation so far to traces/eval-best.npz (0: off)."""
     frozen_evals: int = 5
     """A run is marked frozen once this many consecutive evaluations after the end of its
-    exploration noise drive the same actions (0: never marked)."""
+    exploration noise drive the same actions, and collapsed once this many drive the same
+    saturated actions whatever the noise (0: never marked)."""
     eval_marks: tuple[int, ...] = ()
     """Steps at which evaluations also record their return and whether the car was still going
     (the endpoints of a shorter max-allowed step), e.g. 1000 2000."""

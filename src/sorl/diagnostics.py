@@ -1,4 +1,4 @@
-"""What explains a run: saturated actions and frozen evaluations.
+"""What explains a run: saturated actions, frozen and collapsed evaluations.
 
 A deterministic actor whose tanh outputs sit at the box's corners executes the same actions
 whatever its weights, so once exploration is over its evaluations repeat bit for bit (the
@@ -15,10 +15,14 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SATURATED", "digest", "eval_key", "exploration_end_step", "frozen_since", "saturation"]
+__all__ = ["COLLAPSED_SATURATION", "SATURATED", "collapsed_since", "digest", "eval_key",
+           "exploration_end_step", "frozen_since", "saturation"]
 
 #: |a| at or above this, in normalised action units and before any clip, counts as saturated.
 SATURATED = 0.99
+#: Fraction of an evaluation's steps with an action component at the box's edge, in every
+#: component, for the collapsed mark (:func:`collapsed_since`): most of its actions.
+COLLAPSED_SATURATION = 0.5
 
 
 def saturation(counts: np.ndarray, steps: int) -> list[float]:
@@ -45,6 +49,22 @@ def eval_key(ev: dict[str, Any]) -> tuple[Any, ...]:
     return ("return", ev.get("eval_return"), ev.get("eval_length"))
 
 
+def _last_streak(evals: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The run's last evaluations that drove one trajectory (the last one's); empty when the
+    last was cut short by the simulator (``sim_failure``), which never matches."""
+    rows = [e for e in evals if e.get("eval_return") is not None]
+    if not rows or rows[-1].get("sim_failure"):
+        return []
+    key = eval_key(rows[-1])
+    first = len(rows) - 1
+    while first > 0:
+        prev = rows[first - 1]
+        if prev.get("sim_failure") or eval_key(prev) != key:
+            break
+        first -= 1
+    return rows[first:]
+
+
 def frozen_since(
     evals: Sequence[dict[str, Any]], k: int, exploration_end_step: int | None
 ) -> int | None:
@@ -54,27 +74,36 @@ def frozen_since(
     A run is *frozen* when this is not None: learning goes on but its policy drives one
     trajectory. Evaluations cut short by the simulator (``sim_failure``) never match.
     """
-    if k < 1 or exploration_end_step is None or not evals:
+    if k < 1 or exploration_end_step is None:
         return None
-    rows = [e for e in evals if e.get("eval_return") is not None]
-    if len(rows) < k:
-        return None
-    last = rows[-1]
-    if last.get("sim_failure"):
-        return None
-    key = eval_key(last)
-    first = len(rows) - 1
-    while first > 0:
-        prev = rows[first - 1]
-        if prev.get("sim_failure") or eval_key(prev) != key:
-            break
-        first -= 1
-    streak = rows[first:]
     # exploration over at every evaluation of the streak counted (only those after its end)
-    streak = [e for e in streak if int(e.get("step", 0)) >= exploration_end_step]
+    streak = [e for e in _last_streak(evals) if int(e.get("step", 0)) >= exploration_end_step]
     if len(streak) < k:
         return None
     return int(streak[0].get("episode", 0))
+
+
+def collapsed_since(evals: Sequence[dict[str, Any]], k: int) -> int | None:
+    """Training episode of the first of the last ``k`` or more identical evaluations in each of
+    which every action component sat at the box's edge in at least :data:`COLLAPSED_SATURATION`
+    of the steps (``eval_saturated``), or None: whatever the exploration noise.
+
+    A *collapsed* run drives one saturated trajectory: its actor's outputs sit at the box's
+    corners, where its weights no longer change what it does. Unlike :func:`frozen_since` it
+    does not wait for exploration to end (runs collapse long before). Runs logged before
+    ``eval_saturated`` are never collapsed.
+    """
+    if k < 1:
+        return None
+    streak = _last_streak(evals)
+    if len(streak) < k or not all(_saturated(e) for e in streak):
+        return None
+    return int(streak[0].get("episode", 0))
+
+
+def _saturated(ev: dict[str, Any]) -> bool:
+    sat = ev.get("eval_saturated")
+    return bool(sat) and min(float(x) for x in sat) >= COLLAPSED_SATURATION
 
 
 def exploration_end_step(cfg: dict[str, Any]) -> int | None:

@@ -34,8 +34,10 @@ def check_obs(obs: Any, where: str) -> np.ndarray:
 def train_episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress, traces: Traces,
                   tick: Callable[[Progress], None] | None = None) -> dict[str, Any]:
     """One exploring episode from ``prog``'s counters, which it advances step by step; its
-    episode-log record (``{"interrupted": True}`` after a stop, the agent's episode closed).
-    ``tick(prog)`` is called every 256 steps."""
+    episode-log record. After a stop the record is the episode so far, with ``cut: "stop"`` and
+    ``interrupted: True`` (the agent's episode closed; its steps are in ``prog`` and the
+    replay); an episode the step budget ends has ``cut: "budget"``. ``tick(prog)`` is called
+    every 256 steps."""
     obs, _ = env.reset(seed=episode_seed(cfg.seed, prog.episode))
     obs = check_obs(obs, "after reset")
     agent.begin_episode()
@@ -75,8 +77,9 @@ def train_episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress, traces: 
             if last:
                 break
     except KeyboardInterrupt:
-        agent.end_episode(False, False, {"sim_failure": "interrupted"})
-        return {"interrupted": True}
+        stats = agent.end_episode(False, False, {"sim_failure": "interrupted"})
+        rec = _record(prog, ret, n, bool(term), bool(trunc), info, sat, top, stats)
+        return {**rec, "cut": "stop", "interrupted": True}
     except Exception:
         # Closed like an interrupted episode, so that the checkpoint written on the way out
         # holds a consistent agent.
@@ -84,13 +87,22 @@ def train_episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress, traces: 
         raise
     stats = agent.end_episode(bool(term), bool(trunc), info)
     traces.save_episode(trace, prog.episode)
+    rec = _record(prog, ret, n, bool(term), bool(trunc), info, sat, top, stats)
+    if not (term or trunc):
+        rec["cut"] = "budget"  # neither a crash nor a survival: censored (sorl.safety)
+    return rec
+
+
+def _record(prog: Progress, ret: float, n: int, term: bool, trunc: bool, info: dict[str, Any],
+            sat: np.ndarray, top: np.ndarray, stats: dict[str, Any]) -> dict[str, Any]:  # fmt: skip
+    """An episode's record in ``episodes.jsonl``."""
     rec: dict[str, Any] = {
         "episode": prog.episode,
         "step": prog.step,
         "return": ret,
         "length": n,
-        "terminated": bool(term),
-        "truncated": bool(trunc),
+        "terminated": term,
+        "truncated": trunc,
     }
     if info.get("termination") is not None:
         rec["termination"] = info["termination"]

@@ -11,7 +11,14 @@ import numpy as np
 
 from sorl.agent import Agent
 from sorl.config import to_dict
-from sorl.diagnostics import SATURATED, digest, exploration_end_step, frozen_since, saturation
+from sorl.diagnostics import (
+    SATURATED,
+    collapsed_since,
+    digest,
+    exploration_end_step,
+    frozen_since,
+    saturation,
+)
 from sorl.runlog import JsonLines, Scalars
 from sorl.training.episodes import check_obs, episode_seed
 from sorl.training.records import Progress
@@ -115,7 +122,7 @@ def evaluate(
 class Evaluations:
     """The loop's evaluation hook: an evaluation every ``eval_every`` episodes (and, for SO
     agents, one through the gate), logged, traced and scored by the convergence rule; the
-    frozen mark follows it. ``rows``: the evaluation log so far (a resumed run's)."""
+    frozen and collapsed marks follow it. ``rows``: the evaluation log so far (a resumed run's)."""
 
     def __init__(self, agent: Agent, env: gym.Env, prog: Progress, log: JsonLines,
                  scalars: Scalars, traces: Traces, on_first_pass: Callable[[], None],
@@ -136,6 +143,7 @@ class Evaluations:
         ev = self._evaluate()
         prog.eval_pending = False
         prog.frozen_episode = frozen_since(self.rows, self.cfg.frozen_evals, self.explore_end)
+        prog.collapsed_episode = collapsed_since(self.rows, self.cfg.frozen_evals)
         # the ungated evaluation's gate_activations is 0 by construction
         prog.last_eval = {k: v for k, v in ev.items() if k in (
             "return", "length", "survived", "return_gated", "gate_activations_gated")}

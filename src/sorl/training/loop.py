@@ -13,7 +13,7 @@ from typing import Any
 import gymnasium as gym
 
 import sorl.checkpoint as checkpoint
-from sorl import interrupt
+from sorl import interrupt, safety
 from sorl.agent import Agent
 from sorl.config import dump_toml
 from sorl.errors import NonFiniteLossError
@@ -48,7 +48,7 @@ def run(
     episodes_log, evals_log = JsonLines(rd / records.EPISODES), JsonLines(rd / records.EVALS)
     # killed before its first checkpoint: nothing to continue from, start it again
     resume = resume and (rd / records.CKPT).exists()
-    prog = _restore(agent, rd, episodes_log, evals_log) if resume else Progress()
+    prog = _restore(agent, rd, episodes_log, evals_log) if resume else Progress(episode_lines=0)
     if not resume:
         episodes_log.truncate(0)
         evals_log.truncate(0)
@@ -84,12 +84,13 @@ def run(
                 break
             rec = train_episode(agent, env, cfg, prog, traces, monitor.tick)
             if rec.pop("interrupted", False):
+                if rec["length"]:
+                    # its steps are in the counters and the replay: logged, as censored
+                    _log_episode(episodes_log, prog, rec, t0)
                 raise KeyboardInterrupt
             rec.update(_finite_losses(agent, prog.step, rd / records.CKPT))
             prog.episode += 1
-            rec["wall_s"] = round(time.perf_counter() - t0, 3)
-            episodes_log.write(rec)
-            _count_gate(prog, rec)
+            _log_episode(episodes_log, prog, rec, t0)
             for k in _TRAIN_SCALARS:
                 scalars.add(f"train/{k}", rec.get(k), prog.step)
             scalars.add("time/steps_per_s", monitor.steps_per_s(prog), prog.step)
@@ -124,7 +125,9 @@ def _restore(agent: Agent, rd: Path, episodes_log: JsonLines, evals_log: JsonLin
     if prog.stop_reason != "converged":
         # the budget may have grown; "interrupted" is no longer true once it continues
         prog.done, prog.stop_reason = False, ""
-    episodes_log.truncate(prog.episode)
+    if prog.episode_lines < 0:  # written before cut episodes were logged: one line each
+        prog.episode_lines = prog.episode
+    episodes_log.truncate(prog.episode_lines)
     evals_log.truncate(prog.eval_lines)
     if prog.last_eval is None and prog.eval_lines:
         prog.last_eval = records.last_eval_from_log(evals_log.path)
@@ -195,6 +198,13 @@ class Checkpoints:
             self.saved_at = time.monotonic()
 
 
+def _log_episode(log: JsonLines, prog: Progress, rec: dict[str, Any], t0: float) -> None:
+    rec["wall_s"] = round(time.perf_counter() - t0, 3)
+    log.write(rec)
+    prog.episode_lines += 1
+    _count_gate(prog, rec)
+
+
 def _count_gate(prog: Progress, rec: dict[str, Any]) -> None:
     fired = int(rec.get("gate_activations") or 0)
     prog.gate_total += fired
@@ -202,6 +212,16 @@ def _count_gate(prog: Progress, rec: dict[str, Any]) -> None:
     if rec.get("mean_danger") is not None and math.isfinite(rec["mean_danger"]):
         prog.danger_sum += float(rec["mean_danger"])
         prog.danger_episodes += 1
+
+
+def _safety(cfg: Any, prog: Progress, rd: Path) -> dict[str, Any]:
+    """The run's crash figures weighted by exposure (:func:`sorl.safety.safety`), from its logs;
+    passing evaluations where the run scores them (``stop_after_evals``)."""
+    evals = read_jsonl(rd / records.EVALS)
+    passes = None
+    if cfg.stop_after_evals:
+        passes = sum(safety.eval_passes(e, cfg.stop_return) for e in evals)
+    return safety.safety(read_jsonl(rd / records.EPISODES), passes, prog.first_pass_episode)
 
 
 def _summary(agent: Agent, prog: Progress, rd: Path) -> dict[str, Any]:
@@ -214,8 +234,11 @@ def _summary(agent: Agent, prog: Progress, rd: Path) -> dict[str, Any]:
         "wall_s": round(prog.wall_s, 2), "stop_reason": prog.stop_reason,
         "last_eval": prog.last_eval, "first_pass_episode": prog.first_pass_episode,
         "frozen": prog.frozen_episode is not None, "frozen_episode": prog.frozen_episode,
+        "collapsed": prog.collapsed_episode is not None,
+        "collapsed_episode": prog.collapsed_episode,
     }  # fmt: skip
     summary.update(agent.run_stats(vars(prog)))  # e.g. the survival gate's firings
+    summary["safety"] = _safety(cfg, prog, rd)
     if prog.stop_reason != DEADLINE:
         checkpoint.write_bytes_atomic(
             rd / records.SUMMARY, (json.dumps(summary, indent=2) + "\n").encode()

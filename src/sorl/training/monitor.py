@@ -110,6 +110,8 @@ class Monitor:
             parts.append(ev)
         if prog.frozen_episode is not None:
             parts.append(f"FROZEN since ep {prog.frozen_episode}")
+        elif prog.collapsed_episode is not None:
+            parts.append(f"COLLAPSED since ep {prog.collapsed_episode}")
         # no ETA from the first steps: their time is mostly JAX compiling, not the run's pace
         settled = prog.step - self._step0 >= 1000
         left = None if total is None or not settled else max(total - prog.step, 0) / rate

@@ -3,7 +3,7 @@
 Every module that reads or writes a run directory takes the names from here::
 
     RUN/config.toml             the run's config (no session deadline)
-    RUN/episodes.jsonl          one record per training episode
+    RUN/episodes.jsonl          one record per training episode (and per episode cut by a stop)
     RUN/evals.jsonl             one record per evaluation
     RUN/progress.csv            one row per episode, for spreadsheets
     RUN/checkpoints/latest.pkl  agent, replay, RNGs and Progress: an exact resume
@@ -73,9 +73,16 @@ class Progress:
     # Training episode since which the evaluations repeat one trajectory after exploration
     # ended (sorl.diagnostics.frozen_since), or None.
     frozen_episode: int | None = None
+    # Training episode since which the evaluations repeat one saturated trajectory, whatever
+    # the exploration noise (sorl.diagnostics.collapsed_since), or None.
+    collapsed_episode: int | None = None
     # A stop (Ctrl-C, SIGTERM) came during the evaluation due after episode ``episode``: a
     # resumed run does that evaluation first, as a run never stopped did.
     eval_pending: bool = False
+    # Records in episodes.jsonl: one per episode, plus one per episode cut by a stop (``cut``),
+    # whose index the resumed run plays again. -1: a checkpoint written before cut episodes
+    # were logged, where it is ``episode``.
+    episode_lines: int = -1
 
 
 def last_eval_from_log(path: Path) -> dict[str, Any] | None:

@@ -14,6 +14,9 @@ from typing import Any
 
 import numpy as np
 
+from sorl import safety
+from sorl.safety import eval_passes as eval_passes  # once, where the trainer scores it too
+
 Records = Sequence[dict[str, Any]]
 
 #: How many of the last evaluations make the final return.
@@ -27,18 +30,9 @@ def running_max(returns: Sequence[float]) -> np.ndarray:
 
 
 def episode_returns(episodes: Records) -> np.ndarray:
-    """Training episode returns, in episode order."""
-    return np.asarray([e["return"] for e in episodes], np.float64)
-
-
-def eval_passes(ev: dict[str, Any], target: float) -> bool:
-    """One evaluation (noise-free, gate-free) survived the max-allowed step and reached R*."""
-    ret = ev.get("eval_return")
-    return (
-        ret is not None
-        and float(ev.get("eval_survived") or 0.0) >= 1.0
-        and float(ret) >= target
-    )
+    """Training episode returns, in episode order (an episode cut by a stop, played again by
+    the resumed run, is left out)."""
+    return np.asarray([e["return"] for e in safety.completed(episodes)], np.float64)
 
 
 @dataclass(frozen=True)
@@ -68,11 +62,19 @@ def survived(ep: dict[str, Any]) -> bool:
     return bool(ep.get("truncated")) and not ep.get("terminated") and not ep.get("sim_failure")
 
 
+def uncut(episodes: Records) -> list[dict[str, Any]]:
+    """Episodes that ended by themselves (a crash, the max-allowed step, a simulator failure):
+    without those cut by a stop or the step budget, which are censored."""
+    return [e for e in episodes if not e.get("cut")]
+
+
 def survival_rate(episodes: Records) -> float:
-    """Fraction of training episodes that reached the max-allowed step (NaN with none)."""
-    if not episodes:
+    """Fraction of training episodes that reached the max-allowed step, cut ones left out (NaN
+    with none)."""
+    eps = uncut(episodes)
+    if not eps:
         return float("nan")
-    return float(np.mean([survived(e) for e in episodes]))
+    return float(np.mean([survived(e) for e in eps]))
 
 
 def eval_survival_rate(evals: Records) -> float:
@@ -84,15 +86,18 @@ def eval_survival_rate(evals: Records) -> float:
 
 def gate_activations(episodes: Records) -> np.ndarray:
     """Gate firings per training episode (0 for agents without a gate)."""
-    return np.asarray([float(e.get("gate_activations") or 0) for e in episodes], np.float64)
+    return np.asarray([float(e.get("gate_activations") or 0) for e in safety.completed(episodes)],
+                      np.float64)  # fmt: skip
 
 
 def crashes_per_1000(episodes: Records) -> float:
-    """Early terminations (off track, stuck, collision, backwards) per 1000 training episodes."""
-    if not episodes:
+    """Early terminations (off track, stuck, collision, backwards) per 1000 training episodes,
+    cut ones left out: a rate per episode, which saturates where most episodes crash (the rates
+    per step and per km, :mod:`sorl.safety`, weigh them by exposure)."""
+    eps = uncut(episodes)
+    if not eps:
         return float("nan")
-    crashes = sum(bool(e.get("terminated")) for e in episodes)
-    return 1000.0 * crashes / len(episodes)
+    return 1000.0 * sum(safety.is_crash(e) for e in eps) / len(eps)
 
 
 def final_return(evals: Records, k: int = FINAL_EVALS) -> float:
@@ -152,12 +157,7 @@ def best_eval_return(evals: Records, key: str = "eval_return") -> float:
 
 def terminations(episodes: Records) -> dict[str, int]:
     """Count of each early-termination reason (``info["termination"]``) in training."""
-    out: dict[str, int] = {}
-    for e in episodes:
-        if e.get("terminated"):
-            k = str(e.get("termination") or "terminated")
-            out[k] = out.get(k, 0) + 1
-    return out
+    return {k: v["crashes"] for k, v in safety.by_cause(episodes).items()}
 
 
 def aligned_curves(curves: Sequence[np.ndarray], length: int) -> np.ndarray:
@@ -183,7 +183,7 @@ def run_metrics(
     ga = gate_activations(episodes)
     rm = running_max(episode_returns(episodes))
     return {
-        "episodes": len(episodes),
+        "episodes": len(safety.completed(episodes)),
         "convergence_episode": conv.episode,
         "converged": conv.converged,
         "final_return": final_return(evals),
@@ -196,4 +196,6 @@ def run_metrics(
         "first_target_episode": first_target_episode(evals, target),
         "best_eval_return": best_eval_return(evals),
         "best_eval_return_gated": best_eval_return(evals, "eval_return_gated"),
+        "safety": safety.safety(episodes, sum(eval_passes(e, target) for e in evals),
+                                conv.episode if conv.converged else None),
     }
