@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -84,7 +85,25 @@ def load_run(results: Path, run_id: str, target: float, budget: int) -> Run:
     k = int(r.config.get("frozen_evals", FROZEN_K))
     r.m["frozen_episode"] = diagnostics.frozen_since(
         r.evals, k, diagnostics.exploration_end_step(r.config))
+    r.m["collapsed_episode"] = diagnostics.collapsed_since(r.evals, k)
     return r
+
+
+_ID_SEED = re.compile(r"-s(\d+)-[0-9a-f]+$")
+
+
+def run_seed(r: Run, planned: int) -> int:
+    """The run's seed, from its ``config.toml``; ``planned`` (its place in the manifest) where
+    it has none yet. A config whose seed differs from the run id's is an error naming the run."""
+    if "seed" not in r.config:
+        return planned
+    seed = int(r.config["seed"])
+    m = _ID_SEED.search(r.run_id)
+    if m is not None and int(m.group(1)) != seed:
+        raise ResultsError(f"run {r.run_id}: its config.toml says seed {seed}, its id seed "
+                           f"{m.group(1)}; restore the run's config.toml from git or delete "
+                           "the run directory to train it again")
+    return seed
 
 
 @dataclass
@@ -125,10 +144,11 @@ def load_results(results: Path) -> tuple[dict[str, Any], dict[str, dict[str, Var
         for vname, v in g["variants"].items():
             runs = []
             # a variant's runs are listed by seed, from the grid's first seed
-            for seed, rid in enumerate(v["runs"], start=int(g.get("first_seed", 0))):
+            for planned, rid in enumerate(v["runs"], start=int(g.get("first_seed", 0))):
                 if rid not in cache:
-                    cache[rid] = load_run(results, rid, float(v["target"]), int(g["episodes"]))
-                    cache[rid].names, cache[rid].seed = names.get(rid, []), seed
+                    r = cache[rid] = load_run(results, rid, float(v["target"]),
+                                              int(g["episodes"]))
+                    r.names, r.seed = names.get(rid, []), run_seed(r, planned)
                 runs.append(cache[rid])
             grids[gname][vname] = VariantData(
                 vname, v["algo"], v.get("reward"), v.get("label"), float(v["target"]),

@@ -29,6 +29,7 @@ from sorl.experiments.report.figures import (
     fig_track_map,
     track_geometry,
 )
+from sorl.experiments.report.safety_tables import safety_lines
 from sorl.experiments.report.tables import (
     fmt,
     generalisation_rows,
@@ -189,6 +190,7 @@ def write_report(results: Path, reps: int | None = None, gifs: bool = False) -> 
         lines += ["Secondary endpoints, described (no verdict): an evaluation at R* with or "
                   "without surviving (on TORCS: past the corner), and the best evaluation "
                   "returns.", "", *secondary_table(vs), "", *marks_table(vs)]
+        lines += safety_lines(gname, g, vs, figs, reps)
         for fig in (fig_curves(gname, vs, figs), fig_convergence(gname, vs, figs)):
             if fig is not None:
                 lines += [f"![{fig.stem}](figures/{fig.name})", ""]

@@ -1,0 +1,182 @@
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sorl.experiments.report.danger_figures import fig_danger
+from sorl.survival import scoring
+from sorl.survival.scoring import EpisodeSignal
+
+RUNS = Path(__file__).resolve().parents[1] / "docs" / "results" / "mechanism" / "runs"
+NAN = math.nan
+
+
+def _crash() -> EpisodeSignal:
+    # 5 steps, ended early; steps to the end 5 4 3 2 1
+    return EpisodeSignal(danger=np.array([NAN, 0.1, 0.4, 0.8, 0.9]),
+                         fired=np.array([0, 0, 0, 1, 1], bool), early=True,
+                         raced=np.array([0.0, 10.0, 20.0, 30.0, 40.0]),
+                         speed=np.array([50.0, 60.0, 70.0, 80.0, 90.0]))
+
+
+def _time_limit() -> EpisodeSignal:
+    # 4 steps, reached the time limit; its last two steps are censored at k = 2, and their high
+    # D would lower the AUROC were they counted as negatives
+    return EpisodeSignal(danger=np.array([NAN, 0.8, 0.95, 0.99]),
+                         fired=np.zeros(4, bool), early=False)
+
+
+def test_targets_and_censoring():
+    np.testing.assert_array_equal(scoring.targets(5, True, 2), [0, 0, 0, 1, 1])
+    np.testing.assert_array_equal(scoring.targets(4, False, 2), [0, 0, NAN, NAN])
+    np.testing.assert_array_equal(scoring.targets(3, True, 10), [1, 1, 1])
+    assert np.isnan(scoring.targets(3, False, 10)).all()
+
+
+def test_hand_made_auroc_brier_lead():
+    s = scoring.score([_crash(), _time_limit()], ks=(2,))
+    # rated pairs at k = 2: crash (0.1,0) (0.4,0) (0.8,1) (0.9,1); time limit (0.8,0) only
+    # positives {0.8, 0.9}, negatives {0.1, 0.4, 0.8}: 0.9 beats 3, 0.8 beats 2 and ties 1
+    assert s["auroc_k2"] == pytest.approx(5.5 / 6)
+    # (0.01 + 0.16 + 0.04 + 0.01 + 0.64) / 5
+    assert s["brier_k2"] == pytest.approx(0.172)
+    assert s["positives_k2"] == 2
+    assert (s["steps"], s["rated_steps"], s["episodes"], s["early_episodes"]) == (9, 7, 2, 1)
+    # first alarm at t = 3 of 5: 2 steps, 40 - 30 = 10 m, at 80 km/h
+    assert (s["warned"], s["missed"], s["warned_100"]) == (1, 0, 0)
+    assert s["lead_steps_median"] == 2 and s["lead_steps_q25"] == 2
+    assert s["lead_m_median"] == pytest.approx(10.0)
+    assert s["lead_speed_median"] == pytest.approx(80.0)
+    assert s["false_alarm_rate"] == 0.0 and s["far_steps"] == scoring.FAR_STEPS
+    json.dumps(s, allow_nan=False)
+    c = _crash()
+    d = scoring.lead(c.fired, c.n, c.raced, c.speed)
+    assert d == {"lead_steps": 2, "lead_m": 10.0, "speed": 80.0, "onset": 3, "missed": False}
+    d = scoring.lead(c.fired, c.n, c.raced, c.speed, horizon=1)  # only the last step counts
+    assert d is not None and (d["lead_steps"], d["lead_m"], d["onset"]) == (1, 0.0, 4)
+    d = scoring.lead(c.fired, c.n)
+    assert d is not None and math.isnan(d["lead_m"]) and math.isnan(d["speed"])
+
+
+def test_nan_steps_left_out():
+    s = np.array([NAN, 0.2, 0.7, NAN, 0.6])
+    y = np.array([1.0, 0.0, 1.0, 0.0, 0.0])
+    # kept: (0.2,0) (0.7,1) (0.6,0): the positive beats both
+    assert scoring.auroc(s, y) == 1.0
+    assert scoring.brier(s, y) == pytest.approx((0.04 + 0.09 + 0.36) / 3)
+    # the one positive has D NaN: no positive left
+    assert math.isnan(scoring.auroc(s, np.array([0.0, 0.0, NAN, 1.0, 0.0])))
+    assert math.isnan(scoring.brier([NAN], [1.0]))
+
+
+def test_auroc_ties_and_empty_class():
+    assert scoring.auroc([0.5, 0.5, 0.5], [1, 0, 0]) == 0.5
+    assert scoring.auroc([1.0, 1.0, 0.0, 0.0], [1, 0, 1, 0]) == 0.5
+    # 0.3 vs {0.3 tie, 0.1 win}, 0.2 vs {0.3 loss, 0.1 win}: (1.5 + 1) / 4
+    assert scoring.auroc([0.3, 0.2, 0.3, 0.1], [1, 1, 0, 0]) == pytest.approx(0.625)
+    assert math.isnan(scoring.auroc([0.1, 0.2], [1, 1]))
+    assert math.isnan(scoring.auroc([], []))
+    rng = np.random.default_rng(0)
+    sc = rng.integers(0, 5, 300) / 4.0
+    lab = rng.integers(0, 2, 300)
+    p, n = sc[lab == 1], sc[lab == 0]
+    pairs = (p[:, None] > n[None, :]).sum() + 0.5 * (p[:, None] == n[None, :]).sum()
+    assert scoring.auroc(sc, lab) == pytest.approx(pairs / (p.size * n.size))
+
+
+def test_reliability_bins():
+    rows = scoring.reliability([0.05, 0.15, 0.95, 1.0, NAN], [0, 1, 1, 0, 1], bins=2)
+    assert [(r["lo"], r["hi"], r["n"]) for r in rows] == [(0.0, 0.5, 2), (0.5, 1.0, 2)]
+    assert rows[0]["mean_d"] == pytest.approx(0.1) and rows[0]["frac_pos"] == 0.5
+    assert rows[1]["mean_d"] == pytest.approx(0.975) and rows[1]["frac_pos"] == 0.5
+    assert math.isnan(scoring.reliability([0.1], [1], bins=2)[1]["mean_d"])
+
+
+def test_missed_crash_and_false_alarm_rate():
+    # 200 steps, one alarm at t = 10 (190 steps before the end): no warning, a false alarm
+    f = np.zeros(200, bool)
+    f[10] = True
+    d = scoring.lead(f, 200, np.arange(200.0), np.full(200, 90.0))
+    assert d is not None and d["missed"] and d["lead_steps"] == 0 and d["onset"] is None
+    assert math.isnan(d["lead_m"]) and math.isnan(d["speed"])
+    # crash of 160 steps: alarms at t = 0 (D NaN: left out), 5 and 9 (155, 151 steps before the
+    # end: false) and 10, 100 (150 steps and fewer: warnings)
+    dc = np.full(160, 0.5)
+    dc[0] = NAN
+    fc = np.zeros(160, bool)
+    fc[[0, 5, 9, 10, 100]] = True
+    crash = EpisodeSignal(danger=dc, fired=fc, early=True)
+    # time limit of 4 steps, alarm on its (censored) last step: still a false alarm
+    tl = EpisodeSignal(danger=np.array([NAN, 0.1, 0.2, 0.3]),
+                       fired=np.array([0, 0, 0, 1], bool), early=False)
+    missed = EpisodeSignal(danger=np.full(200, 0.5), fired=f, early=True)
+    assert scoring.false_alarms(crash) == (2, 9)
+    assert scoring.false_alarms(tl) == (1, 3)
+    assert scoring.false_alarms(missed) == (1, 50)
+    s = scoring.score([crash, tl, missed])
+    assert s["false_alarm_rate"] == pytest.approx((2 + 1 + 1) / (9 + 3 + 50))
+    assert (s["warned"], s["missed"], s["warned_100"]) == (1, 1, 1)
+    assert s["lead_steps_median"] == 150  # over the warned crash only
+    ls = scoring.leads([crash, tl, missed])
+    assert [(x["index"], x["lead_steps"], x["missed"]) for x in ls] == [(0, 150, False),
+                                                                         (2, 0, True)]
+
+
+def _write_run(tmp: Path, recs: list[dict], traces: dict[int, int]) -> Path:
+    (tmp / "traces").mkdir(parents=True)
+    (tmp / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    for ep, n in traces.items():
+        d = np.linspace(0.0, 1.0, n)
+        d[0] = NAN
+        np.savez(tmp / "traces" / f"episode-{ep:06d}.npz", danger=d, fired=np.zeros(n),
+                 raced=np.arange(n, dtype=float), speed=np.full(n, 100.0), reward=np.ones(n))
+    np.savez(tmp / "traces" / "eval-best.npz", danger=np.zeros(3), fired=np.zeros(3))
+    return tmp
+
+
+def test_signals_from_run_pairing(tmp_path):
+    recs = [{"episode": 0, "length": 5, "terminated": True, "truncated": False},
+            {"episode": 1, "length": 6, "terminated": True, "truncated": False,
+             "sim_failure": "no_reply"},
+            {"episode": 2, "length": 7, "terminated": False, "truncated": True},
+            {"episode": 3, "length": 9, "terminated": True, "truncated": False},
+            {"episode": 4, "length": 4, "terminated": True, "truncated": False, "cut": True},
+            {"episode": 6, "length": 2, "terminated": False, "truncated": False, "cut": "stop"},
+            {"episode": 6, "length": 9, "terminated": True, "truncated": False},
+            {"episode": 7, "length": 3, "terminated": False, "truncated": False, "cut": "budget"}]
+    # 3: length differs from its record; 4: only a cut record; 5: no record; 6: cut by a stop,
+    # then played again to a crash; 7: ended by the step budget (censored, not early)
+    run = _write_run(tmp_path, recs, {0: 5, 1: 6, 2: 7, 3: 8, 4: 4, 5: 3, 6: 9, 7: 3})
+    sig = scoring.signals_from_run(run)
+    assert [(e.n, e.early) for e in sig] == [(5, True), (6, False), (7, False), (9, True),
+                                             (3, False)]
+    assert sig[0].raced is not None and sig[0].fired.dtype == bool
+
+
+def test_real_runs():
+    so = sorted(RUNS.glob("so-ddpg-paper-a-gaussian-s1*"))
+    dd = sorted(RUNS.glob("ddpg-paper-a-s1*"))
+    if not so or not dd:
+        pytest.skip("committed mechanism runs not present")
+    s = scoring.score_run(so[0])
+    json.dumps(s, allow_nan=False)
+    assert s["steps"] > 0 and s["early_episodes"] > 0
+    for k in scoring.KS:
+        assert 0.0 <= s[f"auroc_k{k}"] <= 1.0
+        assert math.isfinite(s[f"brier_k{k}"]) and s[f"positives_k{k}"] > 0
+    assert 0.0 <= s["false_alarm_rate"] <= 1.0
+    assert s["warned"] + s["missed"] <= s["early_episodes"]
+    b = scoring.score_run(dd[0])
+    assert b["steps"] > 0 and b["rated_steps"] == 0
+    for key in ("auroc_k50", "brier_k50", "warned", "lead_steps_median", "false_alarm_rate"):
+        assert b[key] is None
+
+
+def test_fig_danger(tmp_path):
+    crash, tl = _crash(), _time_limit()
+    none = EpisodeSignal(danger=np.full(5, NAN), fired=np.zeros(5, bool), early=True)
+    p = fig_danger("hand", {"so": [crash, tl], "base": [none]}, tmp_path)
+    assert p == tmp_path / "hand-danger.png" and p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert fig_danger("none", {"base": [none]}, tmp_path) is None
