@@ -5,6 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from sorl.experiments.analysis import danger_scores
 from sorl.experiments.report.danger_figures import fig_danger
 from sorl.survival import scoring
 from sorl.survival.scoring import EpisodeSignal
@@ -149,7 +150,7 @@ def test_signals_from_run_pairing(tmp_path):
     # 3: length differs from its record; 4: only a cut record; 5: no record; 6: cut by a stop,
     # then played again to a crash; 7: ended by the step budget (censored, not early)
     run = _write_run(tmp_path, recs, {0: 5, 1: 6, 2: 7, 3: 8, 4: 4, 5: 3, 6: 9, 7: 3})
-    sig = scoring.signals_from_run(run)
+    sig = danger_scores.signals_from_run(run)
     assert [(e.n, e.early) for e in sig] == [(5, True), (6, False), (7, False), (9, True),
                                              (3, False)]
     assert sig[0].raced is not None and sig[0].fired.dtype == bool
@@ -160,7 +161,7 @@ def test_real_runs():
     dd = sorted(RUNS.glob("ddpg-paper-a-s1*"))
     if not so or not dd:
         pytest.skip("committed mechanism runs not present")
-    s = scoring.score_run(so[0])
+    s = danger_scores.score_run(so[0])
     json.dumps(s, allow_nan=False)
     assert s["steps"] > 0 and s["early_episodes"] > 0
     for k in scoring.KS:
@@ -168,7 +169,7 @@ def test_real_runs():
         assert math.isfinite(s[f"brier_k{k}"]) and s[f"positives_k{k}"] > 0
     assert 0.0 <= s["false_alarm_rate"] <= 1.0
     assert s["warned"] + s["missed"] <= s["early_episodes"]
-    b = scoring.score_run(dd[0])
+    b = danger_scores.score_run(dd[0])
     assert b["steps"] > 0 and b["rated_steps"] == 0
     for key in ("auroc_k50", "brier_k50", "warned", "lead_steps_median", "false_alarm_rate"):
         assert b[key] is None

@@ -212,6 +212,12 @@ class Agent:
         (``sorl.training.records.Progress``); nothing for a base agent."""
         return {}
 
+    def since_eval(self) -> dict[str, Any]:
+        """What an evaluation's record adds for this agent from the training episodes since the
+        last evaluation (the survival layer: D scored as a predictor); it starts the next
+        stretch. Nothing for a base agent."""
+        return {}
+
     # -- training ------------------------------------------------------------------------------
     def _explore_inputs(
         self, allow_random: bool = True

@@ -223,8 +223,16 @@ def _print_summary(summary: dict[str, Any], as_json: bool = False) -> None:
 
     t = Table(title="sorl run summary", show_header=False)
     for k, v in summary.items():
-        t.add_row(k, _fmt(v))
+        t.add_row(k, _safety_cell(v) if k == "safety" else _fmt(v))
     Console().print(t)
+
+
+def _safety_cell(s: dict[str, Any]) -> str:
+    """The summary's crash figures in one line: the rates, then the crashes by cause."""
+    km = "" if s.get("per_km") is None else f", {_fmt(s['per_km'])} / km"
+    causes = ", ".join(f"{k} {c['crashes']}" for k, c in s.get("causes", {}).items())
+    return (f"{s['crashes']} crashes in {s['steps']:,} steps: {_fmt(s['per_100k_steps'])} / "
+            f"100k steps{km} ({causes}; {s['censored']} cut episodes)")
 
 
 def evaluate_main(argv: list[str]) -> int:

@@ -22,9 +22,14 @@ from sorl.config import TrainConfig
 from sorl.errors import CheckpointError
 from sorl.replay import DeviceRows, LabelledBuffer
 from sorl.survival import avoid as avoidance
-from sorl.survival import danger, labels
+from sorl.survival import danger, labels, scoring
 from sorl.survival.gate import Gate
 from sorl.survival.step import Carry, Inputs, StepOut, make_step
+
+#: What an evaluation's record holds of D's score since the last one (``danger_`` + key).
+DANGER_EVAL_KEYS = ("episodes", "early_episodes", "auroc_k10", "auroc_k50", "auroc_k150",
+                    "brier_k50", "warned", "missed", "warned_100", "lead_steps_median",
+                    "false_alarm_rate")  # fmt: skip
 
 
 def _head_tail(d: list[float]) -> tuple[float | None, float | None]:
@@ -92,6 +97,9 @@ class SurvivalAgent(Agent):
         self._ep_act: list[np.ndarray] = []
         self._ep_fired = 0
         self._ep_d: list[float] = []
+        # per step, NaN kept, for D's score: the episodes since the last evaluation
+        self._ep_signal: list[tuple[float, bool]] = []
+        self._scored: list[scoring.EpisodeSignal] = []
 
         self.step_fns = make_step(sc, self.algo, self.danger, self.drows.split, self.explore_core,
                                   self.update_core, user_avoid=avoid is not None)  # fmt: skip
@@ -148,6 +156,7 @@ class SurvivalAgent(Agent):
         self._ep_fired += fired
         if math.isfinite(d):  # a Python float: no NumPy call per step
             self._ep_d.append(d)
+        self._ep_signal.append((d, fired))
         return executed, {"fired": fired, "danger": d, "proposed": self._proposed}
 
     def act(self, obs: np.ndarray, deterministic: bool = True, gate: Any = False) -> np.ndarray:
@@ -171,6 +180,16 @@ class SurvivalAgent(Agent):
         return {"gate_activations": totals["gate_total"],
                 "gate_episodes": totals["gate_episodes"],
                 "mean_danger": round(totals["danger_sum"] / n, 4) if n else None}  # fmt: skip
+
+    def since_eval(self) -> dict[str, Any]:
+        """D scored as a predictor (:func:`sorl.survival.scoring.score`) on the training
+        episodes since the last evaluation, each step's D as read while acting, before the
+        episode's labels reached D's buffer: ``danger_*`` keys."""
+        if not self._scored:
+            return {}
+        s = scoring.score(self._scored)
+        self._scored = []
+        return {f"danger_{k}": s.get(k) for k in DANGER_EVAL_KEYS}
 
     def gated_policy(self, obs: np.ndarray, gate: Gate) -> tuple[np.ndarray, bool, float]:
         """Deterministic action through ``gate``, in environment units (the caller passes each
@@ -267,6 +286,7 @@ class SurvivalAgent(Agent):
         super().begin_episode()
         self.gate.reset()
         self._ep_obs, self._ep_act, self._ep_fired, self._ep_d = [], [], 0, []
+        self._ep_signal = []
 
     def end_episode(
         self, terminated: bool, truncated: bool, info: dict[str, Any]
@@ -293,6 +313,12 @@ class SurvivalAgent(Agent):
             )
             self.drows.write(self.labelled, pos)
             labelled = n
+        if self._ep_signal:
+            d, fired = zip(*self._ep_signal, strict=True)
+            self._scored.append(scoring.EpisodeSignal(
+                np.asarray(d, np.float64), np.asarray(fired, bool),
+                bool(terminated and not failed)))  # fmt: skip
+            self._ep_signal = []
         head, tail = _head_tail(self._ep_d)
         stats = {
             "gate_activations": int(self._ep_fired),
@@ -321,6 +347,7 @@ class SurvivalAgent(Agent):
             "dloss": None if self._dloss is None else float(self._dloss),
             "dkey": np.asarray(self.dkey),
             "drng": self.drng.bit_generator.state,
+            "scored": [(s.danger, s.fired, s.early) for s in self._scored],
         }
         return d
 
@@ -338,4 +365,6 @@ class SurvivalAgent(Agent):
             )
         self.dkey = jnp.asarray(s["dkey"])
         self.drng.bit_generator.state = s["drng"]
+        # checkpoints before D was scored while training hold none: the next score starts there
+        self._scored = [scoring.EpisodeSignal(d, f, e) for d, f, e in s.get("scored", [])]
         self._dloss = None if s["dloss"] is None else jnp.asarray(s["dloss"], jnp.float32)

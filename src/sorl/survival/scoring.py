@@ -16,14 +16,10 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from scipy.stats import rankdata
-
-from sorl.runlog import read_jsonl
-from sorl.training import records
 
 #: Horizons (steps) at which D is scored: 0.2 s, 1 s and 3 s at TORCS's 50 steps/s.
 KS = (10, 50, 150)
@@ -225,55 +221,3 @@ def score(episodes: Sequence[EpisodeSignal], ks: Sequence[int] = KS) -> dict[str
     out["false_alarm_rate"] = on / tot if tot else math.nan
     out["far_steps"] = FAR_STEPS
     return _json(out)
-
-
-def _trace_index(p: Path) -> int | None:
-    try:
-        return int(p.stem.split("-", 1)[1])
-    except (IndexError, ValueError):
-        return None
-
-
-def signals_from_run(run_dir: Path) -> list[EpisodeSignal]:
-    """The run's traced training episodes (``traces/episode-NNNNNN.npz``, not ``eval-best``),
-    each paired with its record in ``episodes.jsonl``; early = terminated without a
-    ``sim_failure`` or ``cut``. Records cut by a stop are not paired; one cut by the step budget
-    is an episode that did not end early. In episode order."""
-    run_dir = Path(run_dir)
-    recs: dict[int, dict[str, Any]] = {}
-    for r in read_jsonl(run_dir / records.EPISODES):
-        # An episode cut by a stop (cut "stop", or true) is played again under its index by the
-        # resumed run, whose record is the one its trace belongs to; one cut by the step budget
-        # ("budget") happened once and is censored. Of several records of one index the last
-        # is the one the run kept.
-        cut = r.get("cut")
-        if (cut and cut != "budget") or "episode" not in r:
-            continue
-        recs[int(r["episode"])] = r
-    out = []
-    for p in sorted((run_dir / records.TRACES).glob("episode-*.npz")):
-        i = _trace_index(p)
-        rec = recs.get(i) if i is not None else None
-        if rec is None:
-            continue  # no record to say how the episode ended
-        with np.load(p) as z:
-            t = {k: np.asarray(z[k]) for k in ("danger", "fired", "raced", "speed")
-                 if k in z.files}  # fmt: skip
-        if "danger" not in t or "fired" not in t:
-            continue
-        n = len(t["danger"])
-        # A length that differs from the record's means the trace is not of the recorded run
-        # of that episode (e.g. one left from an attempt a resume cut back and re-ran): its
-        # steps to the end would be wrong, so the pair is not trusted.
-        if n != int(rec.get("length", -1)):
-            continue
-        early = bool(rec.get("terminated")) and not rec.get("sim_failure") and not rec.get("cut")
-        out.append(EpisodeSignal(
-            danger=t["danger"].astype(np.float64), fired=t["fired"].astype(np.float64) > 0.5,
-            early=early, raced=t.get("raced"), speed=t.get("speed")))  # fmt: skip
-    return out
-
-
-def score_run(run_dir: Path, ks: Sequence[int] = KS) -> dict[str, Any]:
-    """:func:`score` of :func:`signals_from_run`."""
-    return score(signals_from_run(run_dir), ks)

@@ -183,6 +183,7 @@ class Evaluations:
         if failures:
             # A partial return is not the agent's: readers must be able to drop this evaluation.
             rec["sim_failure"] = ",".join(failures)
+        rec.update(agent.since_eval())
         prog.evals += 1
         prog.eval_lines += 1
         self.log.write(rec)

@@ -164,10 +164,11 @@ def relapse_table(vs: dict[str, VariantData]) -> list[str]:
 def danger_lines(gname: str, vs: dict[str, VariantData], figs: Path) -> list[str]:
     """D scored as a predictor of an early end, per survival arm, from its runs' traces
     (:mod:`sorl.survival.scoring`), with the reliability and lead-time figure."""
+    from sorl.experiments.analysis.danger_scores import signals_from_run
     from sorl.experiments.report.danger_figures import fig_danger
     from sorl.survival import scoring
 
-    arms = {v.name: [s for r in v.done for s in scoring.signals_from_run(r.dir)]
+    arms = {v.name: [s for r in v.done for s in signals_from_run(r.dir)]
             for v in vs.values() if v.algo.startswith("so-")}
     scores = {n: scoring.score(sig) for n, sig in arms.items() if sig}
     if not scores:
