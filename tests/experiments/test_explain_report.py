@@ -25,8 +25,8 @@ DECAY = 100  # exploration noise ends at this step
 HAS_TRACK = (data_dir() / "tracks" / "road" / "g-track-1" / "g-track-1.xml").exists()
 
 
-def _config(algo: str) -> str:
-    return (f'algo = "{algo}"\nseed = 0\n\n[env_kwargs]\ntrack = "road/g-track-1"\n\n'
+def _config(algo: str, seed: int) -> str:
+    return (f'algo = "{algo}"\nseed = {seed}\n\n[env_kwargs]\ntrack = "road/g-track-1"\n\n'
             f"[ddpg]\nnoise_decay_steps = {DECAY}\n")
 
 
@@ -46,7 +46,7 @@ def _write_run(d: Path, algo: str, seed: int, *, frozen_from: int | None = None,
     evaluation repeats one trajectory; ``new=False``: records as runs logged them before the
     saturation, distance and digest fields (no trace of the best evaluation either)."""
     d.mkdir(parents=True)
-    (d / "config.toml").write_text(_config(algo))
+    (d / "config.toml").write_text(_config(algo, seed))
     rng = np.random.default_rng(seed)
     eps, evals = [], []
     for i in range(n):
@@ -113,7 +113,9 @@ def test_report_marks_the_frozen_run_and_draws_what_explains_runs(tmp_path: Path
     assert main(["report", str(res), "--reps", "200"]) == 0
     text = (res / "report.md").read_text()
     assert "| run id | grid:variant | seed | state | episodes | frozen |" in text
-    assert _row(text, ddpg[0].run_id).endswith("| 20 | frozen since episode 8 |")
+    # its evaluations are saturated too: collapsed, with exploration over as well
+    assert _row(text, ddpg[0].run_id).endswith(
+        "| 20 | frozen since episode 8; collapsed since episode 8 |")
     for r in [*ddpg[1:], *so]:
         assert _row(text, r.run_id).endswith("| 20 | — |"), r.run_id
     assert text.count("frozen since episode") == 1

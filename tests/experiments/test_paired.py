@@ -308,12 +308,14 @@ def test_report_paired_claim(tmp_path: Path) -> None:
     # the paired table: one row per seed, the arms side by side
     head = _row(text, "| seed | ddpg: escaped |")
     assert head == ["seed", "ddpg: escaped", "ddpg: converged", "ddpg: best eval return",
-                    "ddpg: frozen", "so-ddpg: escaped", "so-ddpg: converged",
-                    "so-ddpg: best eval return", "so-ddpg: frozen"]
-    assert _row(text, "| 100 |") == ["100", "—", "—", "20.2", "—", "4", "10", "40", "—"]
-    assert _row(text, "| 101 |") == ["101", "—", "—", "25", "10", "6", "14", "40", "—"]
+                    "ddpg: frozen", "ddpg: collapsed", "so-ddpg: escaped", "so-ddpg: converged",
+                    "so-ddpg: best eval return", "so-ddpg: frozen", "so-ddpg: collapsed"]
+    assert _row(text, "| 100 |") == ["100", "—", "—", "20.2", "—", "—", "4", "10", "40", "—",
+                                     "—"]
+    assert _row(text, "| 101 |") == ["101", "—", "—", "25", "10", "—", "6", "14", "40", "—",
+                                     "—"]
     assert _row(text, "| 103 |")[1] == "8" and _row(text, "| 106 |")[1] == "—"  # sim failure
-    assert _row(text, "| 107 |")[5] == "—"
+    assert _row(text, "| 107 |")[6] == "—"
     # the runs table names seeds from 100; the figures per endpoint
     assert re.search(r"\| mini:ddpg \| 100 \| done \|", text)
     for ep in ("escape", "converged"):

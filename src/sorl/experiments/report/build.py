@@ -31,6 +31,7 @@ from sorl.experiments.report.figures import (
 )
 from sorl.experiments.report.safety_tables import safety_lines
 from sorl.experiments.report.tables import (
+    final_return_note,
     fmt,
     generalisation_rows,
     marks_table,
@@ -42,8 +43,8 @@ from sorl.experiments.report.tables import (
     survival_lines,
     variant_table,
 )
-from sorl.experiments.run.facts import git_commit, machine
-from sorl.experiments.run.manifest import ResultsError
+from sorl.experiments.run.facts import commits_of, git_commit, machine
+from sorl.experiments.run.manifest import NO_END_RECORD, ResultsError
 
 #: A results directory's plain-words reading of its report, shown under the claims when present.
 FINDINGS = "FINDINGS.md"
@@ -111,6 +112,29 @@ def _gifs(gname: str, vs: dict[str, VariantData], track: str | None, figs: Path,
         raise ResultsError(f"--gifs drives TORCS in a window: {e}") from None
 
 
+def _finished(inv: dict[str, Any], last: bool) -> str:
+    """An invocation's end: yes, interrupted, or no end record (killed; the last one may still
+    be running)."""
+    if inv.get("finished"):
+        return "yes"
+    if "wall_s" in inv:
+        return "no (interrupted)"
+    return "no end record (running, or killed)" if last else f"no ({NO_END_RECORD})"
+
+
+def protocol_lines(results: Path) -> list[str]:
+    """The commits of the results directory's ``PROTOCOL.md``, which the protocol says precede
+    its data; nothing without one."""
+    p = results / "PROTOCOL.md"
+    if not p.exists():
+        return []
+    cs = commits_of(p)
+    if not cs:
+        return [f"Protocol: `{p.name}` (not in a git checkout: its commits are unknown).", ""]
+    return [f"Protocol `{p.name}`, its commits (oldest first): "
+            + "; ".join(f"`{h}` {d} ({s})" for h, d, s in cs) + ".", ""]
+
+
 def write_report(results: Path, reps: int | None = None, gifs: bool = False) -> Path:
     """Write ``RESULTS/report.md`` and ``RESULTS/figures/*.png`` (with ``RESULTS/FINDINGS.md``,
     when there is one, under the claims); returns the report's path. ``gifs``: drive each
@@ -141,9 +165,9 @@ def write_report(results: Path, reps: int | None = None, gifs: bool = False) -> 
         failed = i.get("runs_failed") or []
         lines.append(f"| `{i.get('command')}` | {i.get('started')} | `{i.get('commit')}` | "
                      f"{i.get('backend')} | {i.get('workers')} | {fmt(i.get('wall_s'), 0)} | "
-                     f"{'yes' if i.get('finished') else 'no (interrupted)'} | "
+                     f"{_finished(i, i is invs[-1])} | "
                      f"{i.get('runs_done', 0)} / {i.get('runs_skipped', 0)} / {len(failed)} |")
-    lines.append("")
+    lines += ["", *protocol_lines(results)]
     # claims first: what users come for
     verdicts: list[tuple[str, dict[str, Any], stats.Verdict, list[str]]] = []
     for gname, vs in grids.items():
@@ -175,8 +199,11 @@ def write_report(results: Path, reps: int | None = None, gifs: bool = False) -> 
                   f"{g.get('max_episode_steps')}, budget {g['episodes']} episodes per run. "
                   "R* per variant: " + ", ".join(f"{v.name} {v.target:.6g}"
                                                  for v in vs.values()) + ".", ""]
+        first = commits_of(Path(g["file"]))[:1] if Path(g["file"]).exists() else []
+        if first:
+            lines += [f"The grid file was first committed in `{first[0][0]}` ({first[0][1]}).", ""]
         lines += variant_table(vs, reps)
-        lines.append("")
+        lines += ["", *final_return_note(vs), ""]
         det = list(dict.fromkeys(d for gn, _c, _v, ds in verdicts if gn == gname for d in ds))
         if det:
             lines += [f"- {d}" for d in det] + [""]

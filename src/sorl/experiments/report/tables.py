@@ -64,6 +64,22 @@ def variant_table(variants: dict[str, VariantData], reps: int) -> list[str]:
     return rows
 
 
+def final_return_note(variants: dict[str, VariantData]) -> list[str]:
+    """Which runs' final return was scored where the convergence rule stopped them, not at the
+    budget: the two are not the same episode."""
+    cells = []
+    for v in variants.values():
+        stopped = [r for r in v.done if r.summary.get("stop_reason") == "converged"]
+        if stopped:
+            eps = ", ".join(f"{r.seed} ({len(r.episodes)})" for r in stopped)
+            cells.append(f"{v.name} {len(stopped)}/{len(v.done)}: seeds {eps}")
+    if not cells:
+        return []
+    return ["Final return: runs stopped by the convergence rule are scored at their stop, the "
+            "confirmed policy (seed (episodes)); the others at the budget, so the IQMs compare "
+            "different episodes. Stopped by the rule: " + "; ".join(cells) + "."]
+
+
 def secondary_table(variants: dict[str, VariantData]) -> list[str]:
     """Descriptive endpoints per variant, no verdict (docs/metrics.md): how many runs had an
     evaluation at R* (survival not required) and the median episodes to the first, the best
@@ -71,7 +87,7 @@ def secondary_table(variants: dict[str, VariantData]) -> list[str]:
     many runs froze into one repeated evaluation (:func:`sorl.diagnostics.frozen_since`)."""
     rows = ["| variant | reached R* in an evaluation | episodes to the first, median "
             "| best evaluation return, median [best run] | best gated evaluation return, median "
-            "[best run] | frozen runs |", "|---|---|---|---|---|---|"]
+            "[best run] | frozen runs | collapsed runs |", "|---|---|---|---|---|---|---|"]
 
     def med_best(xs: list[float]) -> str:
         xs = [x for x in xs if math.isfinite(x)]
@@ -80,7 +96,7 @@ def secondary_table(variants: dict[str, VariantData]) -> list[str]:
     for v in variants.values():
         done = v.done
         if not done:
-            rows.append(f"| {v.name} | — | — | — | — | — |")
+            rows.append(f"| {v.name} | — | — | — | — | — | — |")
             continue
         first = [r.m["first_target_episode"] for r in done
                  if r.m.get("first_target_episode") is not None]
@@ -89,7 +105,9 @@ def secondary_table(variants: dict[str, VariantData]) -> list[str]:
         rows.append(f"| {v.name} | {len(first)}/{len(done)} | "
                     f"{f'{np.median(first):.0f}' if first else '—'} | "
                     f"{med_best([r.m.get('best_eval_return', math.nan) for r in done])} | "
-                    f"{gated} | {sum(frozen(r) is not None for r in done)}/{len(done)} |")
+                    f"{gated} | {sum(frozen(r) is not None for r in done)}/{len(done)} | "
+                    f"{sum(r.m.get('collapsed_episode') is not None for r in done)}"
+                    f"/{len(done)} |")
     return rows
 
 
@@ -207,7 +225,7 @@ def paired_table(variants: dict[str, VariantData], claims: list[dict[str, Any]])
     esc = next((float(c["escape_m"]) for c in claims
                 if c.get("kind") == "paired" and c.get("escape_m") is not None), None)
     cols = (["escaped"] if esc is not None else []) + ["converged", "best eval return",
-                                                        "frozen"]
+                                                        "frozen", "collapsed"]
     vs = list(variants.values())
     seeds = sorted({r.seed for v in vs for r in v.runs if r.seed is not None})
     horizon = max(v.budget for v in vs)
@@ -216,7 +234,8 @@ def paired_table(variants: dict[str, VariantData], claims: list[dict[str, Any]])
               + (f"escaped = the first evaluation that raced ≥ {esc:g} m, " if esc is not None
                  else "") + f"converged = episodes to convergence, both by H = {horizon} "
               "(— : not by H); best evaluation return (gate-free); frozen = the episode from "
-              "which the evaluations repeat one trajectory."), "",
+              "which the evaluations repeat one trajectory after exploration ended; collapsed ="
+              " from which they repeat one saturated trajectory, whatever the noise."), "",
              f"| seed | {head} |", "|---|" + "---|" * (len(vs) * len(cols))]
 
     def cells(r: Run | None) -> list[str]:
@@ -227,10 +246,10 @@ def paired_table(variants: dict[str, VariantData], claims: list[dict[str, Any]])
             t, e = run_event(r, ep, horizon, esc)
             return f"{t:.0f}" if e else "—"
 
-        f = frozen(r)
+        f, c = frozen(r), r.m.get("collapsed_episode")
         return ([when("escape")] if esc is not None else []) + [
             when("converged"), _g(r.m.get("best_eval_return", math.nan)),
-            "—" if f is None else str(f)]
+            "—" if f is None else str(f), "—" if c is None else str(c)]
 
     for s in seeds:
         row = [c for v in vs for c in cells(next((r for r in v.runs if r.seed == s), None))]
@@ -287,9 +306,12 @@ def frozen(r: Run) -> int | None:
 
 
 def frozen_cell(r: Run) -> str:
-    """``frozen since episode N`` for a frozen run, else —."""
-    f = frozen(r)
-    return "—" if f is None else f"frozen since episode {f}"
+    """``frozen since episode N`` for a frozen run, ``collapsed since episode N`` for a
+    collapsed one, else —."""
+    f, c = frozen(r), r.m.get("collapsed_episode")
+    cells = ([] if f is None else [f"frozen since episode {f}"]) + (
+        [] if c is None else [f"collapsed since episode {c}"])
+    return "; ".join(cells) or "—"
 
 
 def runs_table(grids: dict[str, dict[str, VariantData]]) -> list[str]:

@@ -23,6 +23,18 @@ def git_commit(cwd: Path | None = None) -> str:
     return (sha or "unknown") + ("-dirty" if dirty.strip() else "")
 
 
+def commits_of(path: Path) -> list[tuple[str, str, str]]:
+    """(short sha, date, subject) of every commit that changed ``path``, oldest first; empty
+    outside a git checkout."""
+    p = Path(path).resolve()
+    try:
+        out = subprocess.run(["git", "log", "--reverse", "--format=%h%x09%as%x09%s", "--", p.name],
+                             cwd=p.parent, capture_output=True, text=True, timeout=10).stdout
+    except (OSError, subprocess.SubprocessError):
+        return []
+    return [tuple(line.split("\t", 2)) for line in out.splitlines() if line.count("\t") == 2]  # type: ignore[misc]
+
+
 def machine() -> dict[str, Any]:
     """Cores and CPU model of this machine."""
     model = platform.processor() or platform.machine()

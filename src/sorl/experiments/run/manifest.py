@@ -140,6 +140,18 @@ def prepare_results(results: Path, grids: list[Grid], preset: str) -> dict[str, 
     return m
 
 
+#: The end record given at the next invocation to one that wrote none (killed, or the machine
+#: went away): the report then says so instead of leaving its row blank.
+NO_END_RECORD = "ended without a record"
+
+
+def close_unended(m: dict[str, Any]) -> None:
+    """Give every earlier invocation without an end record (no ``wall_s``) one: ``ended``."""
+    for inv in m.get("invocations", []):
+        if "wall_s" not in inv and "ended" not in inv:
+            inv["ended"] = NO_END_RECORD
+
+
 def run_variants(m: dict[str, Any]) -> dict[str, list[str]]:
     """Each planned run's names in the manifest, ``grid:variant`` (a run shared by grids has
     several): what a reader needs beside the run id, which names only algorithm, reward, label

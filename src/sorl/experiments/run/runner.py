@@ -42,6 +42,7 @@ from sorl.experiments.run.facts import git_commit, machine
 from sorl.experiments.run.manifest import (
     MANIFEST,
     ResultsError,
+    close_unended,
     prepare_results,
     read_manifest,
     run_variants,
@@ -181,6 +182,7 @@ def run_grids(
     if budget.stop_at:
         inv["stop_at"] = dt.datetime.fromtimestamp(budget.stop_at, dt.UTC).isoformat(
             timespec="seconds")
+    close_unended(manifest)
     manifest["invocations"].append(inv)
     write_manifest(results, manifest)
     loop = _GridLoop(grids, runs, results, manifest, inv, backend, workers, rate,
