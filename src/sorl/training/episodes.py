@@ -48,6 +48,7 @@ def train_episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress, traces: 
     sat = np.zeros(agent.act_dim, np.int64)
     top = np.zeros(agent.act_dim, np.int64)  # at the upper edge: full throttle, full brake
     prepared = None  # this step's action, when the last step's update call computed it
+    ended = False  # the episode's last step is counted: a stop after it does not cut it
     try:
         while True:
             a, g = agent.explore(obs, prepared)
@@ -61,22 +62,28 @@ def train_episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress, traces: 
                 p = g.get("proposed")
                 trace.add(float(r), g, info, executed, executed if p is None else agent.to_env(p))
             next_obs = check_obs(next_obs, f"at step {prog.step}")
-            agent.observe(obs, a, float(r), next_obs, bool(term), bool(trunc))
             last = term or trunc or (cfg.steps and prog.step + 1 >= cfg.steps)
-            # the next action in the update's call when there is a next step; not split by a
-            # stop, which would leave the agent's donated state deleted
+            # The transition, its count and the update (with the next action when there is a
+            # next step) are not split by a stop: one between the update and the assignment of
+            # its result would leave the agent's donated state deleted, and one after the
+            # transition is stored but before it is counted would lose its step from ``prog``.
             with interrupt.atomic():
+                agent.observe(obs, a, float(r), next_obs, bool(term), bool(trunc))
+                ret += float(r)
+                n += 1
+                prog.step += 1
+                ended = bool(last)
                 prepared = agent.train_step(None if last else next_obs)
-            ret += float(r)
-            n += 1
-            prog.step += 1
             obs = next_obs
-            interrupt.check()
             if tick is not None and not prog.step & 255:
                 tick(prog)  # a status line is due even within a long episode
             if last:
                 break
+            interrupt.check()
     except KeyboardInterrupt:
+        if ended:  # the stop came after the last step: the episode is whole
+            return {**_close(agent, prog, traces, trace, ret, n, term, trunc, info, sat, top),
+                    "interrupted": True}  # fmt: skip
         stats = agent.end_episode(False, False, {"sim_failure": "interrupted"})
         rec = _record(prog, ret, n, bool(term), bool(trunc), info, sat, top, stats)
         return {**rec, "cut": "stop", "interrupted": True}
@@ -85,6 +92,13 @@ def train_episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress, traces: 
         # holds a consistent agent.
         agent.end_episode(False, False, {"sim_failure": "error"})
         raise
+    return _close(agent, prog, traces, trace, ret, n, term, trunc, info, sat, top)
+
+
+def _close(agent: Agent, prog: Progress, traces: Traces, trace: Any, ret: float, n: int,
+           term: Any, trunc: Any, info: dict[str, Any], sat: np.ndarray,
+           top: np.ndarray) -> dict[str, Any]:  # fmt: skip
+    """End a whole episode: the agent's labels, its trace, its record."""
     stats = agent.end_episode(bool(term), bool(trunc), info)
     traces.save_episode(trace, prog.episode)
     rec = _record(prog, ret, n, bool(term), bool(trunc), info, sat, top, stats)

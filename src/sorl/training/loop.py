@@ -84,9 +84,13 @@ def run(
                 break
             rec = train_episode(agent, env, cfg, prog, traces, monitor.tick)
             if rec.pop("interrupted", False):
+                whole = rec.get("cut") != "stop"  # the stop came after its last step
+                prog.episode += whole
                 if rec["length"]:
-                    # its steps are in the counters and the replay: logged, as censored
+                    # its steps are in the counters and the replay: logged (as censored if cut)
                     _log_episode(episodes_log, prog, rec, t0)
+                # an evaluation due after it comes first when the run resumes
+                prog.eval_pending = whole and evals.due()
                 raise KeyboardInterrupt
             rec.update(_finite_losses(agent, prog.step, rd / records.CKPT))
             prog.episode += 1
