@@ -40,13 +40,14 @@ def exposure_table(vs: dict[str, VariantData], esc: float | None) -> list[str]:
     the first pass, and passing evaluations per 1000 crashes."""
     rows = ["| variant | runs | crashes | training steps | km driven | crashes / 100k steps, "
             "pooled [median run] | crashes / km, pooled [median run] | crashes / 1000 "
-            "episodes (mean of runs; saturates) | cut episodes (censored) | crashes before "
+            "episodes (mean of runs; saturates) | cut episodes (censored) | steps not in the "
+            "log | crashes before "
             "the first escape, median run | crashes before the first pass, median run | "
-            "passing evaluations / 1000 crashes |", "|---|" + "---|" * 11]
+            "passing evaluations / 1000 crashes |", "|---|" + "---|" * 12]
     for v in vs.values():
         done = v.done
         if not done:
-            rows.append(f"| {v.name} | 0 |" + " — |" * 10)
+            rows.append(f"| {v.name} | 0 |" + " — |" * 11)
             continue
         a = sst.arm_safety(done)
         esc_c = (_med_never([sst.crashes_before_escape(r, esc, v.budget) for r in done])
@@ -58,8 +59,19 @@ def exposure_table(vs: dict[str, VariantData], esc: float | None) -> list[str]:
             f"| {v.name} | {a.runs} | {a.crashes} | {a.steps} | {_f(a.km, 1)} | "
             f"{_f(a.pooled['per_100k_steps'], 1)} [{_f(a.median['per_100k_steps'], 1)}] | "
             f"{_f(a.pooled['per_km'])} [{_f(a.median['per_km'])}] | "
-            f"{_f(a.per_1000_episodes, 0)} | {a.censored} | {esc_c} | {first} | {ppc} |")
+            f"{_f(a.per_1000_episodes, 0)} | {a.censored} | {_unlogged(done)} | {esc_c} | "
+            f"{first} | {ppc} |")
     return rows
+
+
+def _unlogged(runs: list[Run]) -> str:
+    """Steps a run counted (``summary.json``) that no episode record holds: episodes cut by a
+    stop in code that did not log them (before 2026-12-24). Not in the exposure."""
+    per = [(r.seed, int(r.summary.get("steps") or 0) - r.m["safety"]["steps"]) for r in runs]
+    gaps = [(s, n) for s, n in per if n > 0]
+    if not gaps:
+        return "0"
+    return f"{sum(n for _s, n in gaps)} (" + ", ".join(f"seed {s}: {n}" for s, n in gaps) + ")"
 
 
 def causes_table(vs: dict[str, VariantData], env: str) -> list[str]:
@@ -213,7 +225,8 @@ def safety_lines(gname: str, g: dict[str, Any], vs: dict[str, VariantData], figs
              "of an arm pooled (sum of crashes / sum of exposure) and, in brackets, the median "
              "run. The rate per 1000 training episodes is kept as it was reported; it "
              "saturates where almost every episode ends early. Episodes cut by a stop are "
-             "exposure, neither crashes nor survivals.", "",
+             "exposure, neither crashes nor survivals; steps of cut episodes that code before "
+             "2026-12-24 did not log are counted apart (not in the log) and left out.", "",
              *exposure_table(vs, esc), "", "How the crashes ended:", "",
              *causes_table(vs, str(g.get("env", ""))), ""]
     if g.get("pairing") == "seed":
