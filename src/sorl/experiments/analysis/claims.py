@@ -38,16 +38,14 @@ def claim_verdicts(claims: list[dict[str, Any]], variants: dict[str, VariantData
                     pf = stats.probability_of_improvement(fa, fb, reps=reps)
                     details.append(f"{a} vs {b}, final return: P({a} > {b}) = {pf.fmt(2)}")
             v = parts[0] if len(parts) == 1 else stats.all_of(parts, "every reward")
+        elif c["kind"] in ("survival", "insensitive") and (short := [
+                f"{n} {d}/{k}" for n, d, k in runs_done(c, variants) if d < k]):
+            # a pre-registered rule is read once, on the planned sample: an interim look is
+            # described, never given a verdict
+            v = stats.Verdict(stats.INCONCLUSIVE, "the grid is not complete (runs done: "
+                              f"{', '.join(short)}); the verdict waits for every planned run")
         elif c["kind"] == "survival":
-            short = [f"{n} {d}/{k}" for n, d, k in runs_done(c, variants) if d < k]
-            if short:
-                # a pre-registered test is read once, on the planned sample: an interim look
-                # is described, never given a verdict
-                v = stats.Verdict(stats.INCONCLUSIVE, "the grid is not complete (runs done: "
-                                  f"{', '.join(short)}); the verdict waits for every planned "
-                                  "run")
-            else:
-                v = survival_verdict(survival_comparisons(c, variants))
+            v = survival_verdict(survival_comparisons(c, variants))
         elif c["kind"] == "paired":
             v, details = paired_claim(c, variants)
         else:

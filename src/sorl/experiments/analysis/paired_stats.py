@@ -18,6 +18,7 @@ sign of the one-sided log-rank Z, which ``survdiff`` does not return) is summed 
 
 from __future__ import annotations
 
+import itertools
 import math
 import warnings
 from collections.abc import Sequence
@@ -296,3 +297,45 @@ def compare(tests: Sequence[Endpoint], *, alpha: float = 0.05, correction: str =
                                     SUPPORTED if pa < alpha else NOT_SUPPORTED,
                                     mcnemar_two_sided(x.events_arm, x.events_base)))
     return out
+
+
+@dataclass(frozen=True)
+class CochranQ:
+    """Cochran's Q of k binary outcomes per block (seed): Q, its exact permutation p and the
+    χ²(k − 1) p. NaN p's (and Q 0) when no block is discordant."""
+
+    q: float
+    p_exact: float
+    p_chi2: float
+    blocks: int
+
+
+def cochran_q(outcomes: Sequence[Sequence[bool]]) -> CochranQ:
+    """Cochran's Q over blocks (rows: one per seed, one outcome per arm). The exact p is the
+    share of the within-block permutations of the outcomes (all k! per block, equally likely
+    under no arm effect) whose Q is at least the observed; computed on the distribution of the
+    column sums, block by block, so it is exact and fast for any number of seeds."""
+    x = np.asarray(outcomes, dtype=np.int64)
+    if x.ndim != 2 or x.shape[1] < 2:
+        raise ValueError("cochran_q: one row per block, at least 2 arms")
+    k, rows = x.shape[1], x.sum(axis=1)
+    n = int(x.sum())
+    den = k * n - int((rows**2).sum())
+    if den == 0:  # every block concordant: nothing to compare
+        return CochranQ(0.0, math.nan, math.nan, len(x))
+
+    def q_of(cols: Sequence[int]) -> float:
+        return (k - 1) * (k * sum(c * c for c in cols) - n * n) / den
+
+    obs = q_of(x.sum(axis=0).tolist())
+    dist: dict[tuple[int, ...], float] = {(0,) * k: 1.0}
+    for r in rows:  # a block's arrangements: which r of the k arms met the endpoint
+        arr = [tuple(int(i in s) for i in range(k)) for s in itertools.combinations(range(k), r)]
+        nxt: dict[tuple[int, ...], float] = {}
+        for cols, pr in dist.items():
+            for a in arr:
+                key = tuple(c + b for c, b in zip(cols, a, strict=True))
+                nxt[key] = nxt.get(key, 0.0) + pr / len(arr)
+        dist = nxt
+    p = sum(pr for cols, pr in dist.items() if q_of(cols) >= obs - 1e-9)
+    return CochranQ(float(obs), float(min(1.0, p)), float(st.chi2.sf(obs, k - 1)), len(x))

@@ -30,6 +30,7 @@ from sorl.experiments.report.figures import (
     track_geometry,
 )
 from sorl.experiments.report.safety_tables import safety_lines
+from sorl.experiments.report.shapes import shape_lines
 from sorl.experiments.report.tables import (
     final_return_note,
     fmt,
@@ -212,6 +213,8 @@ def write_report(results: Path, reps: int | None = None, gifs: bool = False) -> 
                 lines += survival_lines(gname, c, vs, figs, reps)
             elif c["kind"] == "paired":
                 lines += paired_figures(gname, c, vs, figs)
+            elif c["kind"] == "insensitive" and g.get("pairing") == "seed":
+                lines += shape_lines(gname, c, vs, g.get("claims", []), figs)
         if g.get("pairing") == "seed":
             lines += paired_table(vs, g.get("claims", []))
         lines += ["Secondary endpoints, described (no verdict): an evaluation at R* with or "
