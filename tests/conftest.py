@@ -64,6 +64,21 @@ def pendulum() -> gym.Env:
 
 
 # Small networks: the unit tests check behaviour, not learning.
+class InterruptAt(gym.Wrapper):
+    """Raises KeyboardInterrupt (a Ctrl-C) inside ``step`` call number ``k`` (that step does
+    not happen)."""
+
+    def __init__(self, env: gym.Env, k: int):
+        super().__init__(env)
+        self.k, self.t = k, 0
+
+    def step(self, a):  # type: ignore[no-untyped-def]
+        self.t += 1
+        if self.t == self.k:
+            raise KeyboardInterrupt
+        return self.env.step(a)
+
+
 SMALL = {
     "ddpg": {"actor_hidden": [32, 32], "critic_hidden": [32, 32]},
     "td3": {"actor_hidden": [32, 32], "critic_hidden": [32, 32], "batch_size": 32},

@@ -19,24 +19,9 @@ from sorl import interrupt
 from sorl.experiments.analysis import metrics
 from sorl.runlog import read_jsonl
 
-from .conftest import SMALL
+from .conftest import SMALL, InterruptAt
 
 EP = 40  # steps of every complete episode
-
-
-class InterruptAt(gym.Wrapper):
-    """Raises KeyboardInterrupt (a Ctrl-C) inside ``step`` call number ``k`` (that step does
-    not happen)."""
-
-    def __init__(self, env: gym.Env, k: int):
-        super().__init__(env)
-        self.k, self.t = k, 0
-
-    def step(self, a):  # type: ignore[no-untyped-def]
-        self.t += 1
-        if self.t == self.k:
-            raise KeyboardInterrupt
-        return self.env.step(a)
 
 
 def _env(stop_at: int = 0) -> gym.Env:
@@ -119,22 +104,17 @@ def test_a_stopped_episode_is_logged_cut_and_played_again(tmp_path: Path) -> Non
         assert [ln.split(",")[0] for ln in f.read().splitlines()[1:]] == ["0", "1", "2", "3", "4"]
 
 
-def test_a_stop_during_the_training_step_counts_that_step(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """A Ctrl-C or SIGTERM that lands in the update (where a step spends most of its time) waits
-    for the atomic block's end, as the signal handlers of sorl.interrupt make it: the step was
-    taken, observed (replay) and trained on, so the record and the counters count it."""
+def _stop_in_update(rd: Path, k: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Train 5 episodes in ``rd``, stopped as a SIGINT or SIGTERM would in the update of the
+    ``k``-th step: inside train_episode's atomic block, so raised as that block ends."""
     monkeypatch.setattr(interrupt, "_stopping", interrupt._stopping)  # restored afterwards
-    rd = tmp_path / "run"
     env = _env()
     agent = _agent(env)
     real, calls = agent.train_step, []
 
     def stopped_inside(*a: Any, **kw: Any) -> Any:
-        # called in train_episode's atomic block: the stop is raised as that block ends
         calls.append(1)
-        if len(calls) == 100:
+        if len(calls) == k:
             interrupt._stop()  # what the SIGINT and SIGTERM handlers do
         return real(*a, **kw)
 
@@ -142,6 +122,16 @@ def test_a_stop_during_the_training_step_counts_that_step(
     with pytest.raises(KeyboardInterrupt):
         sorl.train(agent, env, episodes=5, run_dir=rd, progress=False)
     env.close()
+
+
+def test_a_stop_during_the_training_step_counts_that_step(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A Ctrl-C or SIGTERM that lands in the update (where a step spends most of its time) waits
+    for the atomic block's end, as the signal handlers of sorl.interrupt make it: the step was
+    taken, observed (replay) and trained on, so the record and the counters count it."""
+    rd = tmp_path / "run"
+    _stop_in_update(rd, 100, monkeypatch)
     rows = read_jsonl(rd / "episodes.jsonl")
     payload = checkpoint.load(rd / "checkpoints" / "latest.pkl")
     # 100 steps taken and stored: 40 + 40 + 20 of episode 2
@@ -213,22 +203,8 @@ def test_a_stop_in_an_episodes_last_step_keeps_it_whole(
 ) -> None:
     """A stop that lands in the update of an episode's last step leaves a whole episode: logged
     without ``cut``, counted, and the evaluation due after it done first by the resumed run."""
-    monkeypatch.setattr(interrupt, "_stopping", interrupt._stopping)
     rd = tmp_path / "run"
-    env = _env()
-    agent = _agent(env)
-    real, calls = agent.train_step, []
-
-    def stopped_inside(*a: Any, **kw: Any) -> Any:
-        calls.append(1)
-        if len(calls) == 2 * EP:  # the last step of episode 1: an evaluation is due after it
-            interrupt._stop()
-        return real(*a, **kw)
-
-    monkeypatch.setattr(agent, "train_step", stopped_inside)
-    with pytest.raises(KeyboardInterrupt):
-        sorl.train(agent, env, episodes=5, run_dir=rd, progress=False)
-    env.close()
+    _stop_in_update(rd, 2 * EP, monkeypatch)  # the last step of episode 1: an evaluation is due
     rows = read_jsonl(rd / "episodes.jsonl")
     assert [(r["episode"], r["length"], r.get("cut")) for r in rows] == [(0, EP, None),
                                                                         (1, EP, None)]

@@ -17,21 +17,7 @@ import pytest
 import sorl
 from sorl.runlog import read_jsonl
 
-from .conftest import SMALL
-
-
-class InterruptAt(gym.Wrapper):
-    """Raises KeyboardInterrupt (a Ctrl-C) at total step ``k``."""
-
-    def __init__(self, env: gym.Env, k: int):
-        super().__init__(env)
-        self.k, self.t = k, 0
-
-    def step(self, a):  # type: ignore[no-untyped-def]
-        self.t += 1
-        if self.t == self.k:
-            raise KeyboardInterrupt
-        return self.env.step(a)
+from .conftest import SMALL, InterruptAt
 
 
 def _agent(env: gym.Env) -> sorl.Agent:
