@@ -63,15 +63,20 @@ def test_sigterm_checkpoints_a_training_run_which_then_resumes(tmp_path: Path) -
     assert "terminated (SIGTERM); checkpoint saved, continue with:" in err
     logged = read_jsonl(eps)
     ck = checkpoint.load(rd)
-    assert ck["progress"]["episode"] == len(logged) >= 3  # written at the stop
+    # written at the stop: every whole episode, and the one the stop cut (if it cut one) last
+    whole = [e for e in logged if not e.get("cut")]
+    assert ck["progress"]["episode"] == len(whole) >= 3
+    assert ck["progress"]["episode_lines"] == len(logged)
+    assert [e.get("cut") for e in logged[len(whole):]] in ([], ["stop"])
     r = subprocess.run([*CMD, "train", "--resume", str(rd)], capture_output=True, text=True,
                        timeout=300)
     assert r.returncode == 0, r.stderr
     summary = json.loads((rd / "summary.json").read_text())
-    assert summary["steps"] == 2000
+    assert summary["steps"] == 2000 == sum(e["length"] for e in read_jsonl(eps))
     after = read_jsonl(eps)
     assert after[: len(logged)] == logged
-    assert [e["episode"] for e in after] == list(range(len(after)))
+    played = [e["episode"] for e in after if e.get("cut") != "stop"]
+    assert played == list(range(len(played)))
 
 
 @pytest.mark.slow
