@@ -124,8 +124,16 @@ def stop_once(tmp_path: Path, sig: signal.Signals, tag: str) -> tuple[Path, int,
             time.sleep(0.2)
         assert not left, [cmdline(p) for p in left]
         assert len(read_jsonl(rd / "episodes.jsonl")) == n
-        # the checkpoint was written at the stop (periodic ones are off): no episode lost
-        assert checkpoint.load(rd)["progress"]["episode"] == n > start
+        # the checkpoint was written at the stop (periodic ones are off): no episode lost; the
+        # episode the stop cut, if it cut one, is logged last (cut: stop) and played again
+        rows = read_jsonl(rd / "episodes.jsonl")
+        whole = [e for e in rows if not e.get("cut")]
+        for i, e in enumerate(rows):  # each cut one is last, or played again next
+            if e.get("cut"):
+                assert e["cut"] == "stop" and (i == len(rows) - 1
+                                               or rows[i + 1]["episode"] == e["episode"])
+        progress = checkpoint.load(rd)["progress"]
+        assert progress["episode"] == len(whole) > start and progress["episode_lines"] == n
         return rd, rc, text
     finally:
         if sh.poll() is None:
@@ -145,5 +153,7 @@ def test_kill_int_then_sigterm_stop_a_background_torcs_grid(tmp_path):
     rd2, rc, text = stop_once(tmp_path, signal.SIGTERM, "term")
     assert rd2 == rd and rc == 143, text
     assert "terminated (SIGTERM); run the same command again to resume" in text, text
-    eps = [e["episode"] for e in read_jsonl(rd / "episodes.jsonl")]
-    assert len(eps) > first and eps == list(range(len(eps))), "an episode lost or counted twice"
+    # an episode cut by a stop is logged (cut: stop) and played again by the resumed run
+    rows = read_jsonl(rd / "episodes.jsonl")
+    eps = [e["episode"] for e in rows if e.get("cut") != "stop"]
+    assert len(rows) > first and eps == list(range(len(eps))), "an episode lost or counted twice"

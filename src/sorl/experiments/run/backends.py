@@ -9,6 +9,7 @@ import concurrent.futures as cf
 import contextlib
 import logging
 import multiprocessing as mp
+import multiprocessing.connection as mpc
 import os
 import signal
 import socket
@@ -66,7 +67,7 @@ class LocalBackend(Backend):
 
     def _new(self) -> cf.ProcessPoolExecutor:
         return cf.ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"),
-                                      max_tasks_per_child=1)
+                                      max_tasks_per_child=1, initializer=_idle_worker)
 
     def submit(self, task: dict[str, Any]) -> Any:
         from sorl.experiments.run.worker import execute_run
@@ -93,24 +94,86 @@ class LocalBackend(Backend):
         self._pool.shutdown(wait=True, cancel_futures=cancel)
 
     def stop_workers(self, handles: list[Any], wait_s: float) -> list[str]:
-        # The executor keeps its worker processes in a private dict: no public way to signal.
         # Every stop is forwarded, also Ctrl-C's (a worker of a background job, or one sent
         # kill -INT, never saw it); a worker that got it from the terminal ignores the copy.
+        # Waited for: the runs of ``handles`` to return, and each worker that was told to exit.
         from sorl.interrupt import STOP_SIGNAL
 
-        procs = [p for p in list(getattr(self._pool, "_processes", {}).values())
-                 if p.pid is not None]  # fmt: skip
-        for proc in procs:
-            with contextlib.suppress(ProcessLookupError):  # exited already
-                os.kill(proc.pid, STOP_SIGNAL)
+        told: dict[int, Any] = {}  # pid: the pool's Process, sent the stop
         deadline = time.monotonic() + wait_s
-        for proc in procs:
-            proc.join(max(0.0, deadline - time.monotonic()))
-        killed = [p.pid for p in procs if p.is_alive()]
+        while True:
+            # The executor keeps its processes in a private dict (no public way to signal),
+            # and adds one as a run's worker exits: read it again each time.
+            for proc in list((getattr(self._pool, "_processes", None) or {}).values()):
+                # only a process that runs a run handles the stop: the default action would end
+                # one still starting (that a queued run is about to go to) abruptly, and the
+                # pool would call itself broken and SIGTERM the workers writing checkpoints
+                if (proc.pid is None or proc.pid in told or _exited(proc)
+                        or not _handles(proc.pid, STOP_SIGNAL)):
+                    continue
+                with contextlib.suppress(ProcessLookupError):  # exited since
+                    os.kill(proc.pid, STOP_SIGNAL)
+                told[proc.pid] = proc
+            left = [p for p in told.values() if not _exited(p)]
+            returned = all(h.done() for h in handles)
+            t = deadline - time.monotonic()
+            if (returned and not left) or t <= 0:
+                break
+            if left:
+                mpc.wait([p.sentinel for p in left], timeout=min(t, 0.1))
+            else:
+                time.sleep(min(t, 0.1))
+        if not returned:  # a run that never took the stop: its process was never told
+            left += [p for p in list((getattr(self._pool, "_processes", None) or {}).values())
+                     if p.pid is not None and p.pid not in told and not _exited(p)]
+        killed = [p.pid for p in left if not _exited(p)]
         for pid in killed:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
         return [f"worker {pid}" for pid in killed]
+
+
+def _exited(proc: Any) -> bool:
+    """Whether the pool's process ``proc`` has exited: its sentinel (a pipe that only the
+    process holds open) reads end of file.
+
+    Not ``Process.join()`` or ``is_alive()``: the pool's own thread joins each worker as the
+    worker sends its last result (``max_tasks_per_child=1``), and when that thread's waitpid
+    reaps the worker first, the one in this thread fails with ECHILD, which multiprocessing's
+    ``Popen.poll`` takes for "still running": ``join(180)`` returned at once, ``is_alive()``
+    said True of a worker that had just exited by itself after its checkpoint, and the grid
+    logged "killed worker ...: it did not stop within 180 s" a second after the stop."""
+    return bool(mpc.wait([proc.sentinel], timeout=0))
+
+
+#: Whether ``/proc/PID/status`` tells a process's signal handlers (Linux).
+_PROC_STATUS = Path("/proc/self/status").exists()
+
+
+def _handles(pid: int, sig: int) -> bool:
+    """Whether process ``pid`` has a handler for ``sig`` (``SigCgt`` of ``/proc/PID/status``);
+    True where that cannot be read (not Linux)."""
+    if not _PROC_STATUS:
+        return True
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except FileNotFoundError:
+        return False  # exited
+    except OSError:
+        return True
+    for line in status.splitlines():
+        if line.startswith("SigCgt:"):
+            return bool(int(line.split()[1], 16) >> (sig - 1) & 1)
+    return True
+
+
+def _idle_worker() -> None:
+    """Each pool process's start: a terminal's Ctrl-C that reaches it before it runs a run (an
+    idle replacement, started as a run's worker exits) is ignored: there is nothing to
+    checkpoint, and the grid's end shuts the pool down. Python's default would end it abruptly,
+    and the pool would call itself broken and SIGTERM the workers writing their checkpoints.
+    :func:`~sorl.experiments.run.worker.execute_run` installs the stop handlers of a run."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _probe(address: str, timeout: float = 3.0) -> None:

@@ -22,11 +22,13 @@ class _Run(Protocol):  # what the view reads of the grid loop's RunState
 
 
 def lines(p: Path) -> int:
-    """Lines of file ``p`` (episodes logged, for ``episodes.jsonl``); 0 when it is missing."""
+    """Episodes logged in ``episodes.jsonl`` ``p`` (its lines, less the records of episodes
+    cut by a stop, which the resumed run plays again); 0 when it is missing."""
     try:
-        return p.read_bytes().count(b"\n")
+        data = p.read_bytes()
     except OSError:
         return 0
+    return data.count(b"\n") - data.count(b'"cut": "stop"')
 
 
 class ProgressView:
