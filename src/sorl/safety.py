@@ -47,6 +47,12 @@ def completed(episodes: Records) -> list[dict[str, Any]]:
     return [e for e in episodes if e.get("cut") != "stop"]
 
 
+def uncut(episodes: Records) -> list[dict[str, Any]]:
+    """Episodes that ended by themselves (a crash, the max-allowed step, a simulator failure):
+    without those cut by a stop or the step budget, which are censored."""
+    return [e for e in episodes if not e.get("cut")]
+
+
 def metres(ep: dict[str, Any]) -> float | None:
     """Distance raced in the episode (``end_distance``, never negative), or None unlogged."""
     d = ep.get("end_distance")
@@ -98,9 +104,8 @@ def safety(episodes: Records, passes: int | None = None,
     passing evaluation, passing evaluations per 1000 crashes (``passes``: their count) and the
     split by cause."""
     ex = exposure(episodes)
-    done = [e for e in episodes if not e.get("cut")]
     out: dict[str, Any] = {**ex, **rates(ex["crashes"], ex["steps"], ex["km"])}
-    out["per_1000_episodes"] = _rate(ex["crashes"], len(done), 1000.0)
+    out["per_1000_episodes"] = _rate(ex["crashes"], len(uncut(episodes)), 1000.0)
     out["crashes_before_first_pass"] = crashes_before(episodes, first_pass_episode)
     if passes is not None:
         out["passes"] = passes

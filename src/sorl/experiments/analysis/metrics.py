@@ -62,16 +62,10 @@ def survived(ep: dict[str, Any]) -> bool:
     return bool(ep.get("truncated")) and not ep.get("terminated") and not ep.get("sim_failure")
 
 
-def uncut(episodes: Records) -> list[dict[str, Any]]:
-    """Episodes that ended by themselves (a crash, the max-allowed step, a simulator failure):
-    without those cut by a stop or the step budget, which are censored."""
-    return [e for e in episodes if not e.get("cut")]
-
-
 def survival_rate(episodes: Records) -> float:
     """Fraction of training episodes that reached the max-allowed step, cut ones left out (NaN
     with none)."""
-    eps = uncut(episodes)
+    eps = safety.uncut(episodes)
     if not eps:
         return float("nan")
     return float(np.mean([survived(e) for e in eps]))
@@ -94,7 +88,7 @@ def crashes_per_1000(episodes: Records) -> float:
     """Early terminations (off track, stuck, collision, backwards) per 1000 training episodes,
     cut ones left out: a rate per episode, which saturates where most episodes crash (the rates
     per step and per km, :mod:`sorl.safety`, weigh them by exposure)."""
-    eps = uncut(episodes)
+    eps = safety.uncut(episodes)
     if not eps:
         return float("nan")
     return 1000.0 * sum(safety.is_crash(e) for e in eps) / len(eps)
