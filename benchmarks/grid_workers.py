@@ -107,10 +107,10 @@ class ConfigLoop:
         if self.obs is None:
             self.obs, _ = env.reset(seed=self.cfg.seed + self.episodes)
             agent.begin_episode()
-        a, _ = agent.explore(self.obs, self.prepared)
-        nxt, r, te, tr, info = env.step(agent.to_env(a))
+        act = agent.explore(self.obs, self.prepared)
+        nxt, r, te, tr, info = env.step(agent.to_env(act.action))
         nxt = np.asarray(nxt, np.float32)
-        agent.observe(self.obs, a, float(r), nxt, te, tr)
+        agent.observe(self.obs, act, float(r), nxt, te, tr)
         # as the trainer: the fused step, whose next action the next explore takes
         self.prepared = agent.train_step(None if te or tr else nxt)
         self.obs = nxt

@@ -36,16 +36,14 @@ from _common import confirm_config, pendulum_twin, write_json
 #: (module, class, method, part). Classes are patched in place, for this process only.
 HOOKS: list[tuple[str, str, str, str]] = [
     ("sorl.agent", "Agent", "train_step", "update"),
-    ("sorl.survival.agent", "SurvivalAgent", "train_step", "update"),
     ("sorl.agent", "Agent", "_sample", "replay"),
     ("sorl.replay", "ReplayBuffer", "add", "replay"),
     ("sorl.agent", "Agent", "explore", "acting"),
-    ("sorl.survival.agent", "SurvivalAgent", "explore", "acting"),
     ("sorl.agent", "Agent", "to_env", "acting"),
-    ("sorl.survival.agent", "SurvivalAgent", "_through_gate", "survival layer (host)"),
-    ("sorl.survival.agent", "SurvivalAgent", "observe", "survival layer (host)"),
-    ("sorl.survival.agent", "SurvivalAgent", "end_episode", "survival layer (host)"),
-    ("sorl.survival.agent", "SurvivalAgent", "_dbatch", "survival layer (host)"),
+    ("sorl.survival.layer", "SurvivalLayer", "decide", "survival layer (host)"),
+    ("sorl.survival.layer", "SurvivalLayer", "observe", "survival layer (host)"),
+    ("sorl.survival.layer", "SurvivalLayer", "end_episode", "survival layer (host)"),
+    ("sorl.survival.layer", "SurvivalLayer", "batch", "survival layer (host)"),
     ("sorl.agent", "Agent", "observe", "replay"),
     ("sorl.envs.torcs.scr", "ScrClient", "_recv", "simulator"),
     ("sorl.envs.torcs.scr", "ScrClient", "send_raw", "simulator"),
@@ -129,40 +127,42 @@ def device_shares(agent: Any, reps: int = 200) -> dict[str, float]:
     import jax
     import numpy as np
 
-    from sorl.survival.step import Carry, Inputs
+    from sorl.step import NO_LAYER, Carry, Inputs
 
-    if getattr(agent, "step_fns", None) is None:  # not a survival agent
+    if agent.layer.core is NO_LAYER:  # not a survival agent
         return {}
     obs = np.zeros(agent.obs_dim, np.float32)
     z = np.zeros(agent.act_dim, np.float32)
-    po, pa = agent.gate.previous()
+    lx = agent.layer.inputs()
+    base_step = agent._base_step
 
     def base_act() -> Any:
-        return agent._explore(agent.state.actor, obs, z, z, z, False, agent.key)
+        c = agent.carry
+        x = Inputs(obs, z, z, z, False, ())
+        return base_step.explore(Carry(c.base, None, c.key, None), x)[1]
 
     def so_act() -> Any:
-        return agent.step_fns.explore(agent._carry(), Inputs(obs, po, pa, z, z, z, False))[1]
+        return agent.step.explore(agent.carry, Inputs(obs, z, z, z, False, lx))[1]
 
-    if not agent.labelled.size:
+    if not agent.layer.labelled.size:
         return {}
-    batch, dbatch = agent._sample(), agent._dbatch()
-    # copies: the update calls donate (consume) their state arguments
-    st = jax.tree.map(lambda x: x.copy(), agent.state)
-    ds = jax.tree.map(lambda x: x.copy(), agent.dstate)
+    batch, lbatch = agent._sample(), agent.layer.batch()
+    # copies: the update calls donate (consume) their carried state
+    def copy(x: Any) -> Any:
+        return jax.tree.map(lambda y: y.copy(), x)
+
+    base_c = copy(Carry(agent.carry.base, None, agent.carry.key, None))
+    so_c = copy(agent.carry)
 
     def base_upd() -> Any:
-        nonlocal st
-        st, _m, _ = agent._update(st, batch, agent.key)
-        return st
-
-    # the carried keys too: the survival layer's update consumes its whole Carry
-    keys = jax.tree.map(lambda x: x.copy(), (agent.key, agent._dkey_in()))
+        nonlocal base_c
+        base_c, _m, _ = base_step.learn(base_c, batch, None)
+        return base_c.base
 
     def so_upd() -> Any:
-        nonlocal st, ds, keys
-        c, _m, _ = agent.step_fns.update(Carry(st, ds, *keys), batch, *dbatch)
-        st, ds, keys = c.state, c.dstate, (c.key, c.dkey)
-        return st
+        nonlocal so_c
+        so_c, _m, _ = agent.step.learn(so_c, batch, lbatch)
+        return so_c.base
 
     t = defaultdict(float)
     for f in (base_act, so_act, base_upd, so_upd):

@@ -41,10 +41,9 @@ from _common import confirm_config, pendulum_twin, write_json
 def _update_fn(cfg: Any, obs_dim: int, act_dim: int) -> tuple[Any, Any, Any, Any]:
     import jax
 
-    from sorl.agents import make_algorithm
     from sorl.xla import donating_jit
 
-    al = make_algorithm(cfg, obs_dim, act_dim)
+    al = cfg.algo_config.build(obs_dim, act_dim)
     rng = np.random.default_rng(0)
     n = al.batch_size
     batch = {"obs": rng.standard_normal((n, obs_dim)).astype(np.float32),

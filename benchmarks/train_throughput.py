@@ -80,9 +80,9 @@ class SorlLoop:
         prepared = self.prepared
         t = time.perf_counter()
         for _ in range(n):
-            a, _ = agent.explore(obs, prepared)
-            nxt, r, te, tr, _ = env.step(agent.to_env(a))
-            agent.observe(obs, a, float(r), nxt, te, tr)
+            act = agent.explore(obs, prepared)
+            nxt, r, te, tr, _ = env.step(agent.to_env(act.action))
+            agent.observe(obs, act, float(r), nxt, te, tr)
             nxt = np.asarray(nxt, np.float32)
             prepared = agent.train_step(nxt if self.fused and not (te or tr) else None)
             obs = nxt

@@ -100,8 +100,8 @@ def test_user_label_and_avoid_callables(pendulum, tmp_path):
     )
     sorl.train(agent, pendulum, steps=300, run_dir=tmp_path / "r", progress=False)
     assert calls, "threshold 0 makes the gate fire once D is trained"
-    assert agent.labelled.size > 0
-    assert float(agent.labelled.label[: agent.labelled.size].max()) < 1.0  # i/n < 1
+    assert agent.layer.labelled.size > 0
+    assert float(agent.layer.labelled.label[: agent.layer.labelled.size].max()) < 1.0  # i/n < 1
 
 
 def test_store_proposed_action(pendulum, tmp_path):

@@ -18,7 +18,7 @@ from .conftest import SMALL
 def test_dir_lists_the_lazy_api():
     names = dir(sorl)
     for n in ("make_env", "make_agent", "make_config", "train", "evaluate", "load", "Agent",
-              "SurvivalAgent", "TrainConfig"):
+              "TrainConfig"):
         assert n in names and n in sorl.__all__, n
     for n in sorl.__all__:
         assert getattr(sorl, n) is not None
@@ -66,7 +66,7 @@ def test_act_through_the_gate(pendulum, tmp_path):
     obs, _ = pendulum.reset(seed=0)
     a = agent.act(obs, deterministic=True, gate=True)
     assert pendulum.action_space.contains(a)
-    own = agent.new_gate()
+    own = agent.layer.new_gate()
     b = agent.act(obs, gate=own)
     own.reward(1.0)
     assert pendulum.action_space.contains(b)

@@ -26,12 +26,13 @@ def _run(algo: str, fused: bool, steps: int = 400) -> tuple[list[np.ndarray], ob
     actions, gated, prepared = [], [], None
     for _ in range(steps):
         obs = np.asarray(obs, np.float32)
-        a, g = agent.explore(obs, prepared)
+        act = agent.explore(obs, prepared)
+        a, g = act.action, act.facts
         actions.append(a.copy())
         gated.append((g["fired"], g["danger"]) if g else None)
         nxt, r, te, tr, _ = env.step(agent.to_env(a))
         nxt = np.asarray(nxt, np.float32)
-        agent.observe(obs, a, float(r), nxt, te, tr)
+        agent.observe(obs, act, float(r), nxt, te, tr)
         prepared = agent.train_step(nxt if fused and not (te or tr) else None)
         assert (prepared is not None) == (fused and agent.ready() and not (te or tr))
         obs = nxt
@@ -52,11 +53,11 @@ def test_fused_step_is_the_same_computation(algo: str) -> None:
     for x, y in zip(jax.tree.leaves(ag_fus.state), jax.tree.leaves(ag_sep.state), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     if algo.startswith("so-"):
-        assert ag_fus.labelled.size > 0  # D trained in the fused calls too
+        assert ag_fus.layer.labelled.size > 0  # D trained in the fused calls too
         # the gate saw the same dangers (NaN on each episode's first step) and fired alike
         np.testing.assert_array_equal(np.array(g_fus, float), np.array(g_sep, float))
         assert any(f for f, _ in g_fus)
-        for x, y in zip(jax.tree.leaves(ag_fus.dstate), jax.tree.leaves(ag_sep.dstate),
+        for x, y in zip(jax.tree.leaves(ag_fus.carry.layer), jax.tree.leaves(ag_sep.carry.layer),
                         strict=True):
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
@@ -67,14 +68,15 @@ def test_a_prepared_action_for_another_observation_is_refused() -> None:
     obs, _ = env.reset(seed=0)
     obs = np.asarray(obs, np.float32)
     for _ in range(5):
-        a, _ = agent.explore(obs)
-        agent.observe(obs, a, 1.0, obs, False, False)
+        act = agent.explore(obs)
+        a, _ = act.action, act.facts
+        agent.observe(obs, act, 1.0, obs, False, False)
     nxt = obs + 1
     prepared = agent.train_step(nxt)
     assert prepared is not None and prepared.obs is nxt
     with pytest.raises(RuntimeError, match="another observation"):
         agent.explore(obs + 2, prepared)
     prepared = agent.train_step((nxt + 1).astype(np.float64))  # the same values in another dtype
-    a, _ = agent.explore(nxt + 1, prepared)  # used, not refused
-    np.testing.assert_array_equal(a, np.split(np.asarray(prepared.packed), 2)[0])
+    a = agent.explore(nxt + 1, prepared).action  # used, not refused
+    np.testing.assert_array_equal(a, np.asarray(prepared.packed)[: agent.act_dim])
     env.close()

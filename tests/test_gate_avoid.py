@@ -35,7 +35,7 @@ def test_reflect_is_negation_in_the_normalised_box():
     low, high = np.array([-1.0, 0.0, 0.0]), np.array([1.0, 1.0, 1.0])
     a = np.array([0.3, 0.9, 0.1])
     norm = 2 * (a - low) / (high - low) - 1
-    back = low + (avoid.reflect(norm) + 1) / 2 * (high - low)
+    back = low + (avoid.reflect_action(norm) + 1) / 2 * (high - low)
     # about the centre of [low, high]: a throttle of 0.9 becomes 0.1, a brake of 0.1 becomes 0.9
     np.testing.assert_allclose(back, [-0.3, 0.1, 0.9], atol=1e-6)
 
@@ -46,12 +46,13 @@ def test_paper_f_negates_in_env_units_and_clips_to_the_box():
     low, high = np.array([-1.0, 0.0, 0.0], np.float32), np.array([1.0, 1.0, 1.0], np.float32)
     env_a = np.array([0.3, 0.9, 0.1], np.float32)
     norm = 2 * (env_a - low) / (high - low) - 1
-    out = avoid.paper(norm, low, high)
+    out = avoid.paper_action(norm, low, high)
     np.testing.assert_allclose(low + (out + 1) / 2 * (high - low), [-0.3, 0.0, 0.0], atol=1e-6)
     # on a symmetric box the literal f and the reflection agree
     sym_lo, sym_hi = -3 * np.ones(2, np.float32), 3 * np.ones(2, np.float32)
     a = np.array([0.2, -0.7], np.float32)
-    np.testing.assert_allclose(avoid.paper(a, sym_lo, sym_hi), avoid.reflect(a), atol=1e-6)
+    np.testing.assert_allclose(avoid.paper_action(a, sym_lo, sym_hi), avoid.reflect_action(a),
+                               atol=1e-6)
 
 
 def test_make_dispatches_every_avoidance_and_user_f():
@@ -59,16 +60,20 @@ def test_make_dispatches_every_avoidance_and_user_f():
     a, a_min = np.array([0.5, 0.5], np.float32), np.array([0.1, -0.9], np.float32)
     raw = np.array([0.5, 0.5], np.float32)
 
+    def ctx(**kw) -> avoid.Context:
+        return avoid.Context(a, raw, a_min, lo, hi, SurvivalConfig(**kw))
+
     def f(name: str, **kw):
-        return avoid.make(SurvivalConfig(avoid=name, **kw), lo, hi)(a, raw, a_min)
+        return avoid.get(SurvivalConfig(avoid=name, **kw)).host(ctx(avoid=name, **kw))
 
     np.testing.assert_allclose(f("paper"), [-0.5, -1.0])
     np.testing.assert_allclose(f("reflect"), [-0.5, -0.5])
     np.testing.assert_allclose(f("negate"), [-0.5, -0.5])
     np.testing.assert_allclose(f("brake"), [0.5, -1.0])
     np.testing.assert_allclose(f("min-danger"), a_min)
-    user = avoid.make(SurvivalConfig(), lo, hi, user=lambda x: 3 * x)
-    np.testing.assert_allclose(user(a, raw, a_min), [1.0, 1.0])  # clipped to the box
+    user = avoid.get(SurvivalConfig(), user=lambda x: 3 * x)
+    np.testing.assert_allclose(user.host(ctx()), [1.0, 1.0])  # clipped to the box
+    assert user.device is None and avoid.get(SurvivalConfig(avoid="min-danger")).device
 
 
 @pytest.mark.parametrize(
@@ -112,9 +117,9 @@ def test_gate_closed_until_ready():
 
 def test_brake_keeps_steering_cuts_throttle_presses_brake():
     a = jnp.array([0.4, 0.8, -1.0])  # steer, accel, brake (normalised)
-    out = np.asarray(avoid.brake(a, throttle_dims=(1,), brake_dims=(2,), brake_value=0.5))
+    out = np.asarray(avoid.brake_action(a, throttle_dims=(1,), brake_dims=(2,), brake_value=0.5))
     np.testing.assert_allclose(out, [0.4, -1.0, 0.0])
-    two_d = np.asarray(avoid.brake(jnp.array([-0.2, 0.7]), (1,), (), 0.0))
+    two_d = np.asarray(avoid.brake_action(jnp.array([-0.2, 0.7]), (1,), (), 0.0))
     np.testing.assert_allclose(two_d, [-0.2, -1.0])
 
 

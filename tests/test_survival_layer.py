@@ -61,9 +61,10 @@ def _episode(agent, env) -> tuple[list[np.ndarray], list[np.ndarray], list[dict]
     agent.begin_episode()
     seen, executed, facts = [], [], []
     while True:
-        a, g = agent.explore(obs)
+        act = agent.explore(obs)
+        a, g = act.action, act.facts
         nxt, r, term, trunc, info = env.step(agent.to_env(a))
-        agent.observe(obs, a, r, nxt, term, trunc)
+        agent.observe(obs, act, r, nxt, term, trunc)
         seen.append(obs)
         executed.append(a)
         facts.append(g)
@@ -78,7 +79,7 @@ def test_label_i_lands_on_pair_i():
     seen, executed, _, stats = _episode(agent, env)
     n = len(seen)
     assert stats["labelled"] == n == 6
-    lb = agent.labelled
+    lb = agent.layer.labelled
     np.testing.assert_array_equal(lb.obs[:n, 0], np.arange(n))  # pair i holds s_i ...
     np.testing.assert_allclose(lb.act[:n], np.stack(executed))  # ... and a_i
     np.testing.assert_allclose(lb.label[:n], labels.ramp(np.arange(n), n), atol=1e-6)
@@ -90,16 +91,16 @@ def test_survived_episodes_zero_or_skip(survived, expected):
     env = Corridor(fail_at=None, n_max=8)
     agent = _agent(env, survived=survived)
     _, _, _, stats = _episode(agent, env)
-    assert stats["labelled"] == agent.labelled.size == expected
-    assert np.all(agent.labelled.label[: agent.labelled.size] == 0)
-    assert agent.terminations == 0
+    assert stats["labelled"] == agent.layer.labelled.size == expected
+    assert np.all(agent.layer.labelled.label[: agent.layer.labelled.size] == 0)
+    assert agent.layer.terminations == 0
 
 
 def test_episode_cut_by_a_simulator_failure_gets_no_labels():
     env = Corridor(fail_at=None, n_max=8, failed=(0,))
     agent = _agent(env, survived="zero")
     _, _, _, stats = _episode(agent, env)
-    assert stats["labelled"] == 0 and agent.labelled.size == 0
+    assert stats["labelled"] == 0 and agent.layer.labelled.size == 0
     _, _, _, stats = _episode(agent, env)  # the next episode survives for real
     assert stats["labelled"] == 8
 
@@ -135,12 +136,13 @@ def test_replay_stores_what_store_says(store):
     start = agent.replay.size
     obs, _ = env.reset()
     agent.begin_episode()
-    a, g = agent.explore(obs)
+    act = agent.explore(obs)
+    a, g = act.action, act.facts
     assert g["fired"]
-    proposed = agent._proposed
+    proposed = act.proposed
     np.testing.assert_allclose(a, -proposed, atol=1e-6)  # reflect executed
     nxt, r, term, trunc, _ = env.step(agent.to_env(a))
-    agent.observe(obs, a, r, nxt, term, trunc)
+    agent.observe(obs, act, r, nxt, term, trunc)
     want = proposed if store == "proposed" else a
     np.testing.assert_allclose(agent.replay.act[start], want, atol=1e-6)
 
@@ -159,9 +161,10 @@ def test_lineage_noise_pulls_the_throttle_to_its_mean_whatever_the_policy():
     agent.begin_episode()
     acts = []
     for _ in range(2000):
-        a, _ = agent.explore(obs)
+        act = agent.explore(obs)
+        a, _ = act.action, act.facts
         nxt, r, term, trunc, _ = env.step(agent.to_env(a))
-        agent.observe(obs, a, r, nxt, term, trunc)
+        agent.observe(obs, act, r, nxt, term, trunc)
         acts.append(agent.to_env(a))
     acts = np.stack(acts)
     assert abs(acts[:, 1].mean() - 0.5) < 0.01 and abs(acts[:, 1].std() - 0.1) < 0.01

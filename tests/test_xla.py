@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 import sorl.xla
-from sorl.agents import make_algorithm
 from sorl.config import TrainConfig, from_dict, validate
 from tests.test_fused_step import _run
 
@@ -26,7 +25,7 @@ def test_an_update_copies_none_of_the_state_it_consumes() -> None:
     cfg = validate(from_dict(TrainConfig, {
         "algo": "ddpg", "ddpg": {"critic": "lineage", "actor_hidden": [64, 128],
                                  "critic_hidden": [64, 128], "batch_size": 8}}))
-    al = make_algorithm(cfg, 29, 3)
+    al = cfg.algo_config.build(29, 3)
     st = al.init(jax.random.PRNGKey(0))
     rng = np.random.default_rng(0)
     batch = {"obs": rng.standard_normal((8, 29)).astype(np.float32),

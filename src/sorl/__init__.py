@@ -15,7 +15,7 @@ from typing import Any
 __version__ = "0.1.0"
 
 _API = ("make_env", "make_agent", "make_config", "train", "evaluate", "load", "resume_config")
-_CLASSES = ("Agent", "SurvivalAgent", "TrainConfig")
+_CLASSES = ("Agent", "TrainConfig")
 # Listed although loaded lazily, so that dir(), help() and completion show the API.
 __all__ = [*_API, *_CLASSES, "__version__"]
 
@@ -32,13 +32,8 @@ def __getattr__(name: str) -> Any:
         return getattr(api, name)
     if name in _CLASSES:
         from sorl import agent, config
-        from sorl.survival import agent as sagent
 
-        return {
-            "Agent": agent.Agent,
-            "SurvivalAgent": sagent.SurvivalAgent,
-            "TrainConfig": config.TrainConfig,
-        }[name]
+        return {"Agent": agent.Agent, "TrainConfig": config.TrainConfig}[name]
     raise AttributeError(f"module 'sorl' has no attribute {name!r}")
 
 

@@ -1,12 +1,13 @@
-"""The host-side agent: a base algorithm's state, exploration noise, replay buffer and RNGs.
+"""The host-side agent: one class for every algorithm, a base algorithm composed with a layer
+(:mod:`sorl.layer`; the survival layer for ``so-`` algorithms).
 
-The numerical work is pure and jitted (``sorl.agents``); this class holds what changes between
-calls so that a checkpoint can restore it exactly.
+The numerical work is pure and jitted (:mod:`sorl.step` over :mod:`sorl.algorithms`); this
+class holds what changes between calls (one :class:`~sorl.step.Carry`, the replay, the noise,
+the RNGs) so that a checkpoint can restore it exactly.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -15,12 +16,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sorl.agents import make_algorithm
-from sorl.config import DDPGConfig, TD3Config, TrainConfig, validate
+from sorl import seeds
+from sorl.config import TrainConfig, validate
 from sorl.errors import CheckpointError, ConfigError, EnvError
-from sorl.noise import Gaussian, Lineage, OrnsteinUhlenbeck
+from sorl.layer import Act, make_layer
+from sorl.noise import Lineage
 from sorl.replay import ReplayBuffer
-from sorl.xla import donating_jit
+from sorl.step import NO_LAYER, Carry, Inputs, StepOut, make_step
 
 
 def check_spaces(obs_space: gym.Space, act_space: gym.Space) -> tuple[int, int]:
@@ -56,8 +58,8 @@ class Prepared(NamedTuple):
 
 class EvalPolicy:
     """An agent's policy as an evaluation runs it: ``reset()`` when an episode starts,
-    ``act(obs)`` -> (action in the env's units, the step's gate facts), ``reward(r)`` after
-    each step. This one: the deterministic policy, no gate."""
+    ``act(obs)`` -> (action in the env's units, the step's facts), ``reward(r)`` after each
+    step, ``stats()`` the episode's counts when it ends. This one: the deterministic policy."""
 
     def __init__(self, agent: Agent):
         self.agent = agent
@@ -71,97 +73,61 @@ class EvalPolicy:
     def reward(self, r: float) -> None:
         pass
 
+    def stats(self) -> dict[str, float]:
+        return {}
+
 
 class Agent:
-    """A base agent (DDPG, TD3 or SAC) acting in the environment's own action units.
+    """A base algorithm (DDPG, TD3, SAC, or any registered one) with its layer, acting in the
+    environment's own action units.
 
-    ``act`` is the public policy; ``explore``, ``observe``, ``train_step``, ``end_episode`` are
-    what the training loop calls.
+    ``act`` is the public policy; ``explore``, ``observe``, ``train_step``, ``begin_episode``
+    and ``end_episode`` are what the training loop calls. ``label`` and ``avoid`` (survival
+    agents) accept a user callable in place of a name: ``label(i, n)`` returns the labels of
+    pairs i of an episode of n steps; ``avoid(a)`` maps a normalised action to another.
     """
 
-    survival = False
-
-    def __init__(self, cfg: TrainConfig, obs_space: gym.Space, act_space: gym.Space):
+    def __init__(self, cfg: TrainConfig, obs_space: gym.Space, act_space: gym.Space,
+                 label: Any = None, avoid: Any = None):  # fmt: skip
         validate(cfg)
         self.cfg = cfg
         self.obs_dim, self.act_dim = check_spaces(obs_space, act_space)
         self.low = np.asarray(act_space.low, np.float32)
         self.high = np.asarray(act_space.high, np.float32)
-        self.algo = make_algorithm(cfg, self.obs_dim, self.act_dim)
-        key, k_init = jax.random.split(jax.random.PRNGKey(cfg.seed))
-        self.key = key
-        self.state = self.algo.init(k_init)
-        self.rng = np.random.Generator(np.random.PCG64(cfg.seed))
-        self.noise = self._make_noise()
+        ac = cfg.algo_config
+        self.algo = ac.build(self.obs_dim, self.act_dim)
+        self.layer = make_layer(cfg, self.obs_dim, self.act_dim, self.low, self.high, label, avoid)
+        key, k_init = jax.random.split(seeds.key(cfg.seed, seeds.BASE))
+        lstate, self._lkey = self.layer.init(cfg.seed)
+        draws = self.layer.core.draws
+        self.carry = Carry(self.algo.init(k_init), lstate, key, self._lkey if draws else None)
+        self.rng = seeds.rng(cfg.seed, seeds.BASE)
+        self.noise = ac.make_noise(self.act_dim, self.low, self.high, self.rng)
         # Only the lineage noise pulls the action towards a point; zero pull keeps the others'
         # arithmetic exactly what it was (a + 0 * (mu - a) == a).
-        self._mu = (
-            self.noise.mu if isinstance(self.noise, Lineage) else np.zeros(self.act_dim, np.float32)
-        )
+        mu = (self.noise.mu if isinstance(self.noise, Lineage)
+              else np.zeros(self.act_dim, np.float32))  # fmt: skip
         self._no_pull = np.zeros(self.act_dim, np.float32)
-        self._store_unclipped = isinstance(cfg.algo_config, DDPGConfig) and bool(
-            cfg.algo_config.store_unclipped
-        )
-        self._raw: np.ndarray | None = None
+        self._store_unclipped = ac.stores_unclipped()
         self.replay = ReplayBuffer(self.algo.buffer_size, self.obs_dim, self.act_dim)
         self.steps = 0
         self.updates = 0
         self.metrics: dict[str, Any] = {}
+        self.step = make_step(self.algo, mu, self.layer.core)
+        # the base policy alone, for act(deterministic=False): no layer rating, no layer draws
+        self._base_step = self.step if self.layer.core is NO_LAYER else make_step(self.algo, mu)
+        self._policy = jax.jit(lambda s, o: self.algo.policy(s, o[None])[0])
 
-        algo = self.algo
-        mu = jnp.asarray(self._mu)
+    @property
+    def state(self) -> Any:
+        """The base algorithm's training state (actor, critics, targets, optimisers)."""
+        return self.carry.base
 
-        def explore_core(
-            params: Any, obs: jax.Array, noise: jax.Array, pull: jax.Array, rand_a: jax.Array,
-            use_rand: jax.Array, key: jax.Array,
-        ) -> tuple[jax.Array, jax.Array, jax.Array]:
-            """(exploring action in the box, the same before the clip, the new key)."""
-            key, k = jax.random.split(key)
-            p = algo.act(params, obs[None], k)[0]
-            raw = jnp.where(use_rand, rand_a, p + pull * (mu - p) + noise)
-            return jnp.clip(raw, -1.0, 1.0), raw, key
-
-        def update_core(state: Any, batch: dict, key: jax.Array) -> tuple[Any, dict, jax.Array]:
-            key, k = jax.random.split(key)
-            state, m = algo.update(state, batch, k)
-            return state, m, key
-
-        def explore_fn(*args: Any) -> tuple[jax.Array, jax.Array]:
-            """[action, raw] as one vector (one device-to-host copy), and the new key."""
-            a, raw, key = explore_core(*args)
-            return jnp.concatenate([a, raw]), key
-
-        def update_explore_fn(
-            state: Any, batch: dict, key: jax.Array, obs: jax.Array, noise: jax.Array,
-            pull: jax.Array, rand_a: jax.Array, use_rand: jax.Array,
-        ) -> tuple[Any, dict, jax.Array, jax.Array]:
-            """An update, then the next step's exploring action from the updated actor: the two
-            calls of a step as one program."""
-            state, m, key = update_core(state, batch, key)
-            packed, key = explore_fn(state.actor, obs, noise, pull, rand_a, use_rand, key)
-            return state, m, key, packed
-
-        #: the pure exploring action and update that the survival layer builds on
-        self.explore_core, self.update_core = explore_core, update_core
-        self._explore = jax.jit(explore_fn)
-        # the old training state is dead after an update: let XLA reuse its buffers
-        self._update = donating_jit(update_core, (0,))
-        self._update_explore = donating_jit(update_explore_fn, (0,))
-        self._policy = jax.jit(lambda s, o: algo.policy(s, o[None])[0])
-
-    def _make_noise(self) -> OrnsteinUhlenbeck | Gaussian | None:
-        c = self.cfg.algo_config
-        if isinstance(c, DDPGConfig):
-            if c.noise == "ou":
-                return OrnsteinUhlenbeck(self.act_dim, c.ou_theta, c.ou_mu, c.ou_sigma, self.rng)
-            if c.noise == "lineage":
-                return Lineage(
-                    self.act_dim, c.ou_theta, c.ou_mu, c.ou_sigma, self.low, self.high, self.rng
-                )
-            return Gaussian(self.act_dim, c.ou_sigma, self.rng)
-        if isinstance(c, TD3Config):
-            return Gaussian(self.act_dim, c.exploration_noise, self.rng)
-        return None  # SAC samples from its own policy
+    @property
+    def eval_modes(self) -> tuple[str, ...]:
+        """The ways an evaluation runs this agent (:meth:`eval_policy`): ``"policy"``, the
+        deterministic policy, then the layer's (survival agents: ``"gated"``)."""
+        return ("policy", *self.layer.eval_modes)
 
     # -- units ---------------------------------------------------------------------------------
     def to_env(self, a: np.ndarray) -> np.ndarray:
@@ -180,24 +146,24 @@ class Agent:
         """The policy's action for ``obs`` in the environment's units.
 
         ``gate`` (SO agents): ``True`` acts deterministically through the survival gate, whose
-        memory of the previous step the agent keeps in ``agent.act_gate`` (``reset()`` it when an
-        episode starts; ``reward(r)`` gives it each reward, which the paper's d > r rule reads);
-        or pass a gate of your own from ``agent.new_gate()``.
+        memory of the previous step the agent keeps in ``agent.layer.act_gate`` (``reset()``
+        it when an episode starts; ``reward(r)`` gives it each reward, which the paper's d > r
+        rule reads); or pass a gate of your own from ``agent.layer.new_gate()``.
         """
         if gate is not False and gate is not None:
-            raise ConfigError(f"gate: {self.cfg.algo} has no survival gate; "
-                              f"use so-{self.cfg.algo}")  # fmt: skip
+            gated = getattr(self.layer, "gated_act", None)
+            if gated is None:
+                raise ConfigError(f"gate: {self.cfg.algo} has no survival gate; "
+                                  f"use so-{self.cfg.algo}")  # fmt: skip
+            return gated(self, obs, gate)  # type: ignore[no-any-return]
         obs = np.asarray(obs, np.float32)
         if deterministic:
-            a = np.asarray(self._policy(self.state.actor, obs))
-        else:
-            a = self._explore_norm(obs, allow_random=False)
-        return self.to_env(a)
-
-    # -- what evaluations and the loop read ----------------------------------------------------
-    #: The ways an evaluation runs this agent (:meth:`eval_policy`): ``"policy"``, the
-    #: deterministic policy; survival agents add ``"gated"``, through the survival gate.
-    eval_modes: tuple[str, ...] = ("policy",)
+            return self.to_env(np.asarray(self._policy(self.carry.base.actor, obs)))
+        c = self.carry
+        x = self._inputs(obs, (), allow_random=False)
+        base, packed = self._base_step.explore(Carry(c.base, None, c.key, None), x)
+        self.carry = c._replace(key=base.key)
+        return self.to_env(StepOut.unpack(packed, self.act_dim).action)
 
     def eval_policy(self, mode: str = "policy") -> EvalPolicy:
         """The policy of evaluation mode ``mode`` (one of :attr:`eval_modes`)."""
@@ -205,24 +171,12 @@ class Agent:
             need = " (a survival agent, so-...)" if mode == "gated" else ""
             raise ConfigError(f"evaluation mode {mode!r} needs another agent{need}; "
                               f"{self.cfg.algo} has {', '.join(self.eval_modes)}")  # fmt: skip
-        return EvalPolicy(self)
-
-    def run_stats(self, totals: Mapping[str, Any]) -> dict[str, Any]:
-        """What a run's summary adds for this agent, from the loop's totals over its episodes
-        (``sorl.training.records.Progress``); nothing for a base agent."""
-        return {}
-
-    def since_eval(self) -> dict[str, Any]:
-        """What an evaluation's record adds for this agent from the training episodes since the
-        last evaluation (the survival layer: D scored as a predictor); it starts the next
-        stretch. Nothing for a base agent."""
-        return {}
+        return EvalPolicy(self) if mode == "policy" else self.layer.eval_policy(self, mode)
 
     # -- training ------------------------------------------------------------------------------
-    def _explore_inputs(
-        self, allow_random: bool = True
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-        """(additive noise, pull towards mu, random warm-up action, whether to use it)."""
+    def _inputs(self, obs: np.ndarray, layer: Any, allow_random: bool = True) -> Inputs:
+        """An exploring step's inputs: the base's noise draws (additive noise, pull towards mu,
+        random warm-up action, whether to use it) and the layer's ``layer``."""
         warm = allow_random and self.steps < self.cfg.warmup_steps
         rand_a = (
             self.rng.uniform(-1.0, 1.0, self.act_dim).astype(np.float32)
@@ -233,18 +187,11 @@ class Agent:
         if self.noise is None or warm:
             noise = np.zeros(self.act_dim, np.float32)
         else:
-            scale = self._noise_scale()
+            scale = self.cfg.algo_config.noise_scale(self.steps)
             noise = self.noise.sample(scale)
             if isinstance(self.noise, Lineage):
                 pull = self.noise.pull(scale)
-        return noise, pull, rand_a, warm
-
-    def _noise_scale(self) -> float:
-        c = self.cfg.algo_config
-        decay = getattr(c, "noise_decay_steps", 0)
-        if decay <= 0:
-            return 1.0
-        return max(0.0, 1.0 - self.steps / decay)
+        return Inputs(obs, noise, pull, rand_a, warm, layer)
 
     def _prepared(self, obs: np.ndarray, prepared: Prepared | None) -> Any:
         """The packed action of ``prepared``, which must be for ``obs``; None without one."""
@@ -258,45 +205,34 @@ class Agent:
             "for; pass explore() what train_step(next_obs) returned only with that next_obs"
         )
 
-    def _explore_norm(self, obs: np.ndarray, allow_random: bool = True,
-                      prepared: Prepared | None = None) -> np.ndarray:  # fmt: skip
+    def explore(self, obs: np.ndarray, prepared: Prepared | None = None) -> Act:
+        """The step's exploring action (normalised) and what the layer decided about it.
+        ``prepared``: what :meth:`train_step` returned for this ``obs``, whose action it is."""
+        obs = _as_obs(obs)
         packed = self._prepared(obs, prepared)
         if packed is None:
-            noise, pull, rand_a, warm = self._explore_inputs(allow_random)
-            packed, self.key = self._explore(
-                self.state.actor, obs, noise, pull, rand_a, warm, self.key
-            )
-        a, self._raw = np.split(np.asarray(packed), 2)
-        return a
+            x = self._inputs(obs, self.layer.inputs())
+            self.carry, packed = self.step.explore(self.carry, x)
+        # the step's one device-to-host copy
+        return self.layer.decide(StepOut.unpack(packed, self.act_dim), obs)
 
-    @property
-    def raw_action(self) -> np.ndarray | None:
-        """The last exploring action before any clip (normalised units; noise included)."""
-        return self._raw
-
-    def explore(self, obs: np.ndarray, prepared: Prepared | None = None
-                ) -> tuple[np.ndarray, dict[str, Any]]:  # fmt: skip
-        """Exploring action (normalised) to execute, and per-step gate facts (none here).
-        ``prepared``: what :meth:`train_step` returned for this ``obs``, whose action it is."""
-        return self._explore_norm(_as_obs(obs), prepared=prepared), {}
-
-    def observe(
-        self,
-        obs: np.ndarray,
-        action: np.ndarray,
-        reward: float,
-        next_obs: np.ndarray,
-        terminated: bool,
-        truncated: bool,
-    ) -> None:
-        """Record a transition (``action`` normalised, as returned by ``explore``)."""
-        self.replay.add(obs, self._stored_action(action), reward, next_obs, terminated)
+    def observe(self, obs: np.ndarray, act: Act | np.ndarray, reward: float,
+                next_obs: np.ndarray, terminated: bool, truncated: bool) -> None:  # fmt: skip
+        """Record a transition; ``act`` as :meth:`explore` returned it (a bare normalised
+        action is taken as executed, proposed and unclipped at once)."""
+        if not isinstance(act, Act):
+            a = np.asarray(act, np.float32)
+            act = Act(a, a, a, {})
+        self.replay.add(obs, self._stored_action(act), reward, next_obs, terminated)
         self.steps += 1
+        self.layer.observe(obs, act, reward)
 
-    def _stored_action(self, executed: np.ndarray) -> np.ndarray:
-        if self._store_unclipped and self._raw is not None:
-            return self._raw
-        return executed
+    def _stored_action(self, act: Act) -> np.ndarray:
+        own = self.layer.stored(act)
+        if own is not None:
+            return own
+        # the proposal, as the base algorithm stores it (before clipping where it stores so)
+        return act.raw if self._store_unclipped else self.layer.pair(act)
 
     def ready(self) -> bool:
         return self.steps >= self.cfg.warmup_steps and self.replay.size >= self.algo.batch_size
@@ -305,57 +241,96 @@ class Agent:
         return self.replay.gather(self.replay.sample_indices(self.rng, self.algo.batch_size))
 
     def train_step(self, next_obs: np.ndarray | None = None) -> Prepared | None:
-        """``updates_per_step`` gradient updates, once warm-up is over.
+        """``updates_per_step`` gradient updates once warm-up is over, each with the layer's
+        update; ``survival.updates_per_step`` - 1 more of the layer's after them (before
+        warm-up: the layer's alone).
 
         ``next_obs``: the observation the next :meth:`explore` acts on, when the episode goes
         on. Its action is then computed in the same compiled call as the (last) update and
         returned, for the caller to pass to that :meth:`explore`: one dispatch a step instead
         of two, the same random draws in the same order, the same numbers
         (tests/test_fused_step.py). None when no action was computed."""
+        extra = self.layer.updates_per_step
         if not self.ready():
+            for _ in range(extra):
+                self._layer_update()
             return None
-        prepared = None
         n = self.cfg.updates_per_step
+        # A layer's extra updates follow the base's: the next action cannot ride on the last.
+        fuse = next_obs is not None and (extra == 0 or (extra == 1 and n == 1))
+        prepared = None
         for i in range(n):
-            batch = self._sample()
-            if next_obs is not None and i == n - 1:
-                obs = _as_obs(next_obs)
-                noise, pull, rand_a, warm = self._explore_inputs()
-                self.state, self.metrics, self.key, packed = self._update_explore(
-                    self.state, batch, self.key, obs, noise, pull, rand_a, warm
-                )
+            batch = self._sample()  # the base generator's draws first, then the noise's
+            if fuse and i == n - 1:
+                obs = _as_obs(next_obs)  # type: ignore[arg-type]
+                x = self._inputs(obs, self.layer.inputs())
+                self.carry, self.metrics, loss, packed = self.step.learn_explore(
+                    self.carry, batch, self.layer.batch(), x)  # fmt: skip
                 prepared = Prepared(obs, packed)
             else:
-                self.state, self.metrics, self.key = self._update(self.state, batch, self.key)
+                self.carry, self.metrics, loss = self.step.learn(
+                    self.carry, batch, self.layer.batch())  # fmt: skip
+            self.layer.learned(loss)
             self.updates += 1
+        for _ in range(extra - 1):
+            self._layer_update()
         return prepared
+
+    def _layer_update(self) -> None:
+        lbatch = self.layer.batch()
+        if lbatch is not None:
+            self.carry, loss = self.step.layer_learn(self.carry, lbatch)
+            self.layer.learned(loss)
 
     def begin_episode(self) -> None:
         if self.noise is not None:
             self.noise.reset()
+        self.layer.begin_episode()
 
     def end_episode(
         self, terminated: bool, truncated: bool, info: dict[str, Any]
     ) -> dict[str, Any]:
         """Close the episode; returns what the episode log should record."""
-        return {}
+        return self.layer.end_episode(terminated, truncated, info)
 
     def losses(self) -> dict[str, float]:
         """The last update's losses as floats (synchronises with the device)."""
-        return {k: float(v) for k, v in self.metrics.items()}
+        return {**{k: float(v) for k, v in self.metrics.items()}, **self.layer.losses()}
+
+    # -- what the loop and the records read ----------------------------------------------------
+    @property
+    def episode_columns(self) -> tuple[str, ...]:
+        """The per-episode record's columns of ``progress.csv`` after the episode's own."""
+        return (*self.layer.episode_columns, "critic_loss", "actor_loss", *self.layer.loss_columns)
+
+    def run_stats(self, totals: dict[str, float]) -> dict[str, Any]:
+        """What a run's summary adds for this agent, from the loop's totals over its episodes
+        (``Progress.totals``)."""
+        return self.layer.run_stats(totals)
+
+    def since_eval(self) -> dict[str, Any]:
+        """What an evaluation's record adds for this agent from the training episodes since the
+        last evaluation (the survival layer: D scored as a predictor); it starts the next
+        stretch."""
+        return self.layer.since_eval()
 
     # -- persistence ---------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        return {
+        c = self.carry
+        d = {
             "algo": self.cfg.algo,
-            "state": jax.device_get(self.state),
-            "key": np.asarray(self.key),
+            "state": jax.device_get(c.base),
+            "key": np.asarray(c.key),
             "rng": self.rng.bit_generator.state,
             "noise": self.noise.state_dict() if self.noise is not None else {},
             "replay": self.replay.state_dict(),
             "steps": self.steps,
             "updates": self.updates,
         }
+        if self.layer.name:
+            lkey = c.lkey if c.lkey is not None else self._lkey
+            d[self.layer.name] = self.layer.state_dict(c.layer, lkey)
+        return d
 
     def load_state_dict(self, d: dict[str, Any]) -> None:
         if d["algo"] != self.cfg.algo:
@@ -363,15 +338,20 @@ class Agent:
                 f"checkpoint is for {d['algo']}, not {self.cfg.algo}; "
                 f"load it with --algo {d['algo']}"
             )
-        treedef = jax.tree.structure(self.state)
+        treedef = jax.tree.structure(self.carry.base)
         leaves = jax.tree.leaves(d["state"])
         if len(leaves) != treedef.num_leaves:
             raise CheckpointError(
                 "checkpoint network shapes differ from the config; "
                 "use the config the checkpoint was written with"
             )
-        self.state = jax.tree.unflatten(treedef, [jnp.asarray(x) for x in leaves])
-        self.key = jnp.asarray(d["key"])
+        base = jax.tree.unflatten(treedef, [jnp.asarray(x) for x in leaves])
+        lstate, lkey = self.carry.layer, self._lkey
+        if self.layer.name:
+            lstate, lkey = self.layer.load_state_dict(d[self.layer.name], self.carry.layer)
+            self._lkey = lkey
+        self.carry = Carry(base, lstate, jnp.asarray(d["key"]),
+                           lkey if self.layer.core.draws else None)  # fmt: skip
         self.rng.bit_generator.state = d["rng"]
         if self.noise is not None:
             self.noise.load_state_dict(d["noise"])

@@ -13,6 +13,7 @@ from typing import Any
 import gymnasium as gym
 
 from sorl.agent import Agent
+from sorl.algorithms import ALGORITHMS
 from sorl.checkpoint import load as load_checkpoint
 from sorl.config import ALGOS, TrainConfig, from_dict, load_toml, merge, to_dict, validate
 from sorl.errors import ConfigError, EnvError, ResumeError, SorlError
@@ -64,7 +65,7 @@ def nest_settings(algo: str, kwargs: dict[str, Any]) -> dict[str, Any]:
     base = algo.removeprefix("so-")
     sections = {
         s: {f.name for f in dataclasses.fields(type(getattr(TrainConfig(), s)))}
-        for s in ("ddpg", "td3", "sac", "survival")
+        for s in (*ALGORITHMS, "survival")
     }
     out: dict[str, Any] = {}
     for k, v in kwargs.items():
@@ -108,14 +109,7 @@ def check_for_env(cfg: TrainConfig, env: gym.Env) -> None:
     from sorl.agent import check_spaces
 
     obs_dim, act_dim = check_spaces(env.observation_space, env.action_space)
-    if cfg.base_algo == "ddpg":
-        for name in ("ou_theta", "ou_mu", "ou_sigma"):
-            v = getattr(cfg.ddpg, name)
-            if len(v) not in (1, act_dim):
-                raise ConfigError(
-                    f"ddpg.{name} has {len(v)} values but the action has {act_dim} "
-                    f"dimension(s); give 1 value (for all) or {act_dim}"
-                )
+    cfg.algo_config.check_env(act_dim)
     sc = cfg.survival
     if cfg.survival_enabled and sc.avoid == "brake":
         for name in ("brake_throttle_dims", "brake_dims"):
@@ -144,13 +138,7 @@ def agent_from_config(
 ) -> Agent:
     validate(cfg)
     check_for_env(cfg, env)
-    if cfg.survival_enabled:
-        from sorl.survival.agent import SurvivalAgent
-
-        return SurvivalAgent(cfg, env.observation_space, env.action_space, label, avoid)
-    if label is not None or avoid is not None:
-        raise ConfigError(f"label/avoid apply to the survival layer; use so-{cfg.algo}")
-    return Agent(cfg, env.observation_space, env.action_space)
+    return Agent(cfg, env.observation_space, env.action_space, label, avoid)
 
 
 def make_agent(
@@ -301,7 +289,8 @@ def evaluate(
         raise ConfigError(f"episodes must be >= 1, got {episodes}")
     if gate and "gated" not in agent.eval_modes:
         raise ConfigError(f"gate=True needs a survival agent (so-...); {agent.cfg.algo} has none")
-    ev = run_episodes(agent, env, episodes, seed, 0, gate=gate, observer=observer)
+    ev = run_episodes(agent, env, episodes, seed, 0, mode="gated" if gate else "policy",
+                      observer=observer)  # fmt: skip
     rets = [float(r) for r in ev["returns"]]
     out: dict[str, Any] = {
         "mean_return": float(np.mean(rets)),
@@ -329,11 +318,6 @@ def agent_from_checkpoint(payload: dict[str, Any], env: gym.Env | None = None) -
     obs_space, act_space = Agent.payload_spaces(payload)
     if env is not None:
         obs_space, act_space = env.observation_space, env.action_space
-    if cfg.survival_enabled:
-        from sorl.survival.agent import SurvivalAgent
-
-        agent: Agent = SurvivalAgent(cfg, obs_space, act_space)
-    else:
-        agent = Agent(cfg, obs_space, act_space)
+    agent = Agent(cfg, obs_space, act_space)
     agent.load_state_dict(payload["agent"])
     return agent

@@ -48,13 +48,34 @@ def save(path: str | Path, payload: dict[str, Any]) -> None:
     )
 
 
+#: Where classes pickled by earlier sorl versions live now: (old module, old name) -> new module.
+_MOVED = {
+    **{("sorl.config", c): f"sorl.algorithms.{m}"
+       for c, m in (("DDPGConfig", "ddpg"), ("TD3Config", "td3"), ("SACConfig", "sac"))},
+}  # fmt: skip
+#: Old module prefixes -> new (sorl.agents held the base algorithms before 2026-12-24).
+_RENAMED = (("sorl.agents.", "sorl.algorithms."),)
+
+
+class _Unpickler(pickle.Unpickler):
+    """Reads checkpoints of earlier versions: classes that moved are looked up where they
+    are now (tests/test_checkpoint_migration.py)."""
+
+    def find_class(self, module: str, name: str) -> Any:
+        module = _MOVED.get((module, name), module)
+        for old, new in _RENAMED:
+            if module.startswith(old):
+                module = new + module[len(old):]
+        return super().find_class(module, name)
+
+
 def load(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if path.is_dir():
         path = path / "checkpoints" / "latest.pkl"
     try:
         with path.open("rb") as f:
-            payload = pickle.load(f)
+            payload = _Unpickler(f).load()
     except FileNotFoundError:
         raise CheckpointError(
             f"no checkpoint at {path}; pass a run directory or a .pkl file"

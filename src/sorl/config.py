@@ -18,109 +18,13 @@ from typing import Any, Literal, get_args, get_origin
 
 import tomli_w
 
+from sorl.algorithms import ALGORITHMS, REGISTRY, OffPolicyConfig
 from sorl.errors import ConfigError
+from sorl.survival.avoid import REGISTRY as _AVOIDANCES
 
-Algo = Literal["ddpg", "td3", "sac", "so-ddpg", "so-td3", "so-sac"]
-ALGOS: tuple[str, ...] = get_args(Algo)
-
-
-@dataclass
-class DDPGConfig:
-    """DDPG (Lillicrap et al. 2016) with the usual TORCS settings of the paper's era."""
-
-    actor_hidden: tuple[int, ...] = (300, 600)
-    """Hidden layer sizes of the actor network."""
-    critic_hidden: tuple[int, ...] = (300, 600)
-    """Hidden layer sizes of the critic network."""
-    actor_lr: float = 1e-4
-    """Adam learning rate of the actor."""
-    critic_lr: float = 1e-3
-    """Adam learning rate of the critic."""
-    gamma: float = 0.99
-    """Discount factor, in (0, 1]."""
-    tau: float = 1e-3
-    """Target-network update rate per gradient update (Polyak), in (0, 1]."""
-    batch_size: int = 32
-    """Transitions per gradient update."""
-    buffer_size: int = 100_000
-    """Replay buffer capacity, in transitions."""
-    critic: Literal["concat", "lineage"] = "concat"
-    """Critic shape: concat ((s, a) at the input, then critic_hidden) or lineage (the
-    DDPG-Keras-Torcs critic: s -> h0 relu -> h1 linear, a -> h1 linear, summed, -> h1 relu -> Q,
-    Glorot-uniform init; needs two critic_hidden sizes)."""
-    noise: Literal["ou", "gaussian", "lineage"] = "ou"
-    """Exploration noise: ou (an Ornstein-Uhlenbeck process added to the action), gaussian (std
-    ou_sigma), or lineage (the DDPG-Keras-Torcs rule eps * (theta (mu - a) + sigma N(0, 1)),
-    computed from the current action a; docs/survival.md)."""
-    ou_theta: tuple[float, ...] = (0.15,)
-    """Mean reversion per action dimension (one value is broadcast to every dimension)."""
-    ou_mu: tuple[float, ...] = (0.0,)
-    """Mean per action dimension: normalised units [-1, 1] for ou; environment units for lineage."""
-    ou_sigma: tuple[float, ...] = (0.2,)
-    """Noise scale per action dimension: normalised units for ou and gaussian; environment units
-    for lineage."""
-    noise_decay_steps: int = 0
-    """Linear decay of the noise scale (eps) from 1 to 0 over this many env steps (0: no decay)."""
-    store_unclipped: bool = False
-    """Store the noisy action before it is clipped to the action box (the lineage does)."""
-
-
-@dataclass
-class TD3Config:
-    """TD3 (Fujimoto et al. 2018) with its published defaults."""
-
-    actor_hidden: tuple[int, ...] = (256, 256)
-    """Hidden layer sizes of the actor network."""
-    critic_hidden: tuple[int, ...] = (256, 256)
-    """Hidden layer sizes of each of the two critic networks."""
-    actor_lr: float = 3e-4
-    """Adam learning rate of the actor."""
-    critic_lr: float = 3e-4
-    """Adam learning rate of the critics."""
-    gamma: float = 0.99
-    """Discount factor, in (0, 1]."""
-    tau: float = 5e-3
-    """Target-network update rate per gradient update (Polyak), in (0, 1]."""
-    batch_size: int = 256
-    """Transitions per gradient update."""
-    buffer_size: int = 1_000_000
-    """Replay buffer capacity, in transitions."""
-    policy_delay: int = 2
-    """Critic updates per actor and target-network update."""
-    target_noise: float = 0.2
-    """Std of the target policy smoothing noise, in normalised action units."""
-    noise_clip: float = 0.5
-    """Clip of the target policy smoothing noise, in normalised action units."""
-    exploration_noise: float = 0.1
-    """Std of the Gaussian exploration noise, in normalised action units."""
-
-
-@dataclass
-class SACConfig:
-    """SAC (Haarnoja et al. 2018, automatic temperature) with its published defaults."""
-
-    actor_hidden: tuple[int, ...] = (256, 256)
-    """Hidden layer sizes of the actor network."""
-    critic_hidden: tuple[int, ...] = (256, 256)
-    """Hidden layer sizes of each of the two critic networks."""
-    actor_lr: float = 3e-4
-    """Adam learning rate of the actor."""
-    critic_lr: float = 3e-4
-    """Adam learning rate of the critics."""
-    alpha_lr: float = 3e-4
-    """Adam learning rate of the entropy temperature alpha."""
-    gamma: float = 0.99
-    """Discount factor, in (0, 1]."""
-    tau: float = 5e-3
-    """Target-network update rate per gradient update (Polyak), in (0, 1]."""
-    batch_size: int = 256
-    """Transitions per gradient update."""
-    buffer_size: int = 1_000_000
-    """Replay buffer capacity, in transitions."""
-    init_alpha: float = 1.0
-    """Initial entropy temperature alpha."""
-    target_entropy: float | None = None
-    """Target entropy of the temperature update (None: -dim(A), the published heuristic)."""
+#: Every algorithm name: the registered base algorithms, then their survival-oriented versions.
+ALGOS: tuple[str, ...] = (*ALGORITHMS, *(f"so-{a}" for a in ALGORITHMS))
+Algo = Literal[ALGOS]  # type: ignore[valid-type]
 
 
 @dataclass
@@ -156,7 +60,7 @@ class SurvivalConfig:
     reward B's tanh)."""
     gate_on: Literal["previous", "proposed"] = "previous"
     """Which pair d rates: previous, D(s_t-1, a_t-1) as in the paper; proposed, D(s_t, a_t)."""
-    avoid: Literal["paper", "reflect", "negate", "brake", "min-danger"] = "paper"
+    avoid: Literal[tuple(_AVOIDANCES)] = "paper"  # type: ignore[valid-type]
     """Action executed when the gate fires: paper (f(a) = -a in the env's units, clipped to the
     action box: on TORCS -steer, no throttle, no brake), reflect (about the box centre: -a in
     normalised units; negate is its old name), brake (keep steering, cut the throttle), or
@@ -178,8 +82,9 @@ class SurvivalConfig:
 
 
 @dataclass
-class TrainConfig:
-    """One training run: algorithm, environment, budget, evaluation and bookkeeping."""
+class RunSettings:
+    """A run's own settings (:class:`TrainConfig` adds a section per algorithm and the
+    survival layer's)."""
 
     algo: Algo = "so-ddpg"
     """Algorithm: ddpg, td3, sac, or its survival-oriented version so-ddpg, so-td3, so-sac."""
@@ -231,10 +136,6 @@ class TrainConfig:
     eval_marks: tuple[int, ...] = ()
     """Steps at which evaluations also record their return and whether the car was still going
     (the endpoints of a shorter max-allowed step), e.g. 1000 2000."""
-    ddpg: DDPGConfig = field(default_factory=DDPGConfig)
-    td3: TD3Config = field(default_factory=TD3Config)
-    sac: SACConfig = field(default_factory=SACConfig)
-    survival: SurvivalConfig = field(default_factory=SurvivalConfig)
 
     @property
     def base_algo(self) -> str:
@@ -245,8 +146,36 @@ class TrainConfig:
         return self.algo.startswith("so-")
 
     @property
-    def algo_config(self) -> DDPGConfig | TD3Config | SACConfig:
-        return getattr(self, self.base_algo)
+    def algo_config(self) -> OffPolicyConfig:
+        """The settings of the base algorithm (``cfg.ddpg`` for so-ddpg)."""
+        out: OffPolicyConfig = getattr(self, self.base_algo)
+        return out
+
+
+def _train_config() -> type[RunSettings]:
+    """:class:`RunSettings` plus a section per registered algorithm and ``survival``: the
+    ``[ddpg]`` table of a TOML file, the ``--ddpg.`` options, ``cfg.ddpg``."""
+    sections = [(n, c, field(default_factory=c)) for n, c in REGISTRY.items()]
+    cls = dataclasses.make_dataclass(
+        "TrainConfig",
+        [*sections, ("survival", SurvivalConfig, field(default_factory=SurvivalConfig))],
+        bases=(RunSettings,),
+    )
+    cls.__module__ = __name__  # pickled configs name sorl.config.TrainConfig
+    cls.__doc__ = "One training run: algorithm, environment, budget, evaluation and bookkeeping."
+    return cls
+
+
+if typing.TYPE_CHECKING:
+
+    class TrainConfig(RunSettings):
+        survival: SurvivalConfig
+
+        def __getattr__(self, name: str) -> Any: ...  # an algorithm's section, cfg.ddpg
+
+else:
+    TrainConfig = _train_config()
+
 
 
 def _hints(cls: type) -> dict[str, Any]:
@@ -262,18 +191,26 @@ def field_docs(cls: type) -> dict[str, str]:
     import itertools
     import textwrap
 
-    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
-    body = tree.body[0].body  # type: ignore[attr-defined]
     out: dict[str, str] = {}
-    for node, nxt in itertools.pairwise(body):
-        if (
-            isinstance(node, ast.AnnAssign)
-            and isinstance(node.target, ast.Name)
-            and isinstance(nxt, ast.Expr)
-            and isinstance(nxt.value, ast.Constant)
-            and isinstance(nxt.value.value, str)
-        ):
-            out[node.target.id] = " ".join(nxt.value.value.split())
+    # base classes first: a subclass that redeclares a field to change its default keeps the
+    # base's text unless it writes its own
+    for klass in reversed(cls.__mro__):
+        if not dataclasses.is_dataclass(klass):
+            continue
+        try:
+            tree = ast.parse(textwrap.dedent(inspect.getsource(klass)))
+        except (OSError, TypeError):  # made by make_dataclass: no source of its own
+            continue
+        body = tree.body[0].body  # type: ignore[attr-defined]
+        for node, nxt in itertools.pairwise(body):
+            if (
+                isinstance(node, ast.AnnAssign)
+                and isinstance(node.target, ast.Name)
+                and isinstance(nxt, ast.Expr)
+                and isinstance(nxt.value, ast.Constant)
+                and isinstance(nxt.value.value, str)
+            ):
+                out[node.target.id] = " ".join(nxt.value.value.split())
     return out
 
 
@@ -412,46 +349,28 @@ def validate(cfg: TrainConfig) -> TrainConfig:
             "eval_episodes must be >= 1 while evaluations are on; pass --eval-episodes N or "
             "--eval-every 0 to turn them off"
         )
-    for name in ("exploration_noise", "noise_clip", "target_noise"):
-        v = getattr(cfg.td3, name)
-        if not (v >= 0 and math.isfinite(v)):
-            raise ConfigError(f"td3.{name} must be a number >= 0, got {v}")
-    if not (cfg.sac.init_alpha > 0 and math.isfinite(cfg.sac.init_alpha)):
-        raise ConfigError(f"sac.init_alpha must be a positive number, got {cfg.sac.init_alpha}")
     if not cfg.log_every_s >= 0:
         raise ConfigError(f"log_every_s must be >= 0 seconds, got {cfg.log_every_s}")
     if cfg.steps == 0 and cfg.episodes == 0:
         raise ConfigError("no budget: set --steps N or --episodes N (> 0)")
     if cfg.updates_per_step < 1:
         raise ConfigError(f"updates_per_step must be >= 1, got {cfg.updates_per_step}")
-    for section in ("ddpg", "td3", "sac", "survival"):
-        sub = getattr(cfg, section)
-        for f in dataclasses.fields(sub):
-            v = getattr(sub, f.name)
-            if f.name.endswith(("hidden",)):
-                if not v or any(h <= 0 for h in v):
-                    raise ConfigError(f"{section}.{f.name} must be positive sizes, got {v}")
-            elif f.name.endswith(("batch_size", "buffer_size", "candidates")) and v <= 0:
-                raise ConfigError(f"{section}.{f.name} must be > 0, got {v}")
-            elif f.name.endswith("_lr") or f.name == "lr":
-                if not (v > 0 and math.isfinite(v)):
-                    raise ConfigError(f"{section}.{f.name} must be a positive number, got {v}")
-            elif f.name in ("gamma", "tau") and not 0 < v <= 1:
-                raise ConfigError(f"{section}.{f.name} must be in (0, 1], got {v}")
-    for name in ("ou_theta", "ou_mu", "ou_sigma"):
-        if not getattr(cfg.ddpg, name):
-            raise ConfigError(f"ddpg.{name} needs at least one value")
-    if cfg.td3.policy_delay < 1:
-        raise ConfigError("td3.policy_delay must be >= 1")
+    for name in ALGORITHMS:
+        getattr(cfg, name).check()
+    sub = cfg.survival
+    for f in dataclasses.fields(sub):
+        v = getattr(sub, f.name)
+        if f.name.endswith(("hidden",)):
+            if not v or any(h <= 0 for h in v):
+                raise ConfigError(f"survival.{f.name} must be positive sizes, got {v}")
+        elif f.name.endswith(("batch_size", "buffer_size", "candidates")) and v <= 0:
+            raise ConfigError(f"survival.{f.name} must be > 0, got {v}")
+        elif f.name == "lr" and not (v > 0 and math.isfinite(v)):
+            raise ConfigError(f"survival.{f.name} must be a positive number, got {v}")
     if not cfg.survival.threshold >= 0:
         raise ConfigError(f"survival.threshold must be >= 0, got {cfg.survival.threshold}")
     if not (cfg.survival.gate_reward_scale > 0 and math.isfinite(cfg.survival.gate_reward_scale)):
         raise ConfigError("survival.gate_reward_scale must be a positive number")
-    if cfg.ddpg.critic == "lineage" and len(cfg.ddpg.critic_hidden) != 2:
-        raise ConfigError(
-            "ddpg.critic lineage needs two ddpg.critic_hidden sizes (e.g. 300 600), "
-            f"got {list(cfg.ddpg.critic_hidden)}"
-        )
     return cfg
 
 

@@ -129,11 +129,16 @@ class CsvLog:
         text = self.path.read_text(encoding="utf-8") if self.path.exists() else ""
         lines = text.splitlines(keepends=True)
         header = ",".join(self.columns) + "\n"
-        rows = lines[1 : 1 + n] if lines and lines[0] == header else []
-        rows = [r for r in rows if r.endswith("\n")]
+        rows = [r for r in lines[1 : 1 + n] if r.endswith("\n")]
         buf = io.StringIO()
         buf.write(header)
-        buf.writelines(rows)
+        if lines and lines[0] != header:
+            # written with other columns (an earlier sorl): each row under its own names
+            old = csv.DictReader(io.StringIO(lines[0] + "".join(rows)))
+            w = csv.writer(buf, lineterminator="\n")
+            w.writerows([row.get(c) or "" for c in self.columns] for row in old)
+        else:
+            buf.writelines(rows)
         tmp = self.path.with_suffix(".tmp")
         with tmp.open("w", encoding="utf-8", newline="") as f:
             f.write(buf.getvalue())

@@ -364,10 +364,11 @@ def recorder_for(
     survival ``agent``, D of each executed pair is drawn where the gate reports none."""
     fps = float((getattr(env, "metadata", None) or {}).get("render_fps") or 30)
     danger = None
-    if agent is not None and getattr(agent, "survival", False):
+    danger_of = getattr(getattr(agent, "layer", None), "danger_of", None)  # the survival layer's
+    if danger_of is not None:
 
         def danger(obs: np.ndarray, act: np.ndarray) -> float:
-            return float(np.asarray(agent.danger_of(obs, act)).reshape(-1)[0])
+            return float(np.asarray(danger_of(agent, obs, act)).reshape(-1)[0])
 
     writers = [VideoWriter(p, fps) for p in paths]
     return EpisodeRecorder(env, writers, title=title, danger=danger, clip=clip)

@@ -178,9 +178,7 @@ def test_a_stop_right_after_the_compiled_update_waits_for_its_result(
             return out
         return late_stop
 
-    fns = agent.step_fns
-    agent.step_fns = fns._replace(update_explore=late(fns.update_explore),
-                                  base_update_explore=late(fns.base_update_explore))
+    agent.step = agent.step._replace(learn_explore=late(agent.step.learn_explore))
     with pytest.raises(KeyboardInterrupt):
         sorl.train(agent, env, steps=5000, run_dir=tmp_path / "run", progress=False)
     assert calls["n"] == 150  # the stop came at the end of that step's update

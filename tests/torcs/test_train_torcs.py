@@ -15,7 +15,7 @@ from sorl.agent import Agent
 from sorl.checkpoint import load as load_checkpoint
 from sorl.cli import main
 from sorl.runlog import read_jsonl
-from sorl.survival.agent import SurvivalAgent
+from sorl.survival.layer import SurvivalLayer
 
 pytestmark = pytest.mark.torcs
 
@@ -90,13 +90,13 @@ def _assert_labelled_and_d_trained(rd, eps):
     losses = [e["danger_loss"] for e in eps[first + 1 :]]
     assert losses and all(x is not None and math.isfinite(x) for x in losses), losses
     agent = sorl.load(rd)
-    assert isinstance(agent, SurvivalAgent)
-    assert agent.labelled.size == sum(e["labelled"] for e in eps)
+    assert isinstance(agent.layer, SurvivalLayer)
+    assert agent.layer.labelled.size == sum(e["labelled"] for e in eps)
     assert math.isfinite(agent.losses()["danger_loss"])
     spaces = Agent.payload_spaces(load_checkpoint(rd / "checkpoints" / "latest.pkl"))
     init, again, final = (
-        [np.asarray(x) for x in jax.tree.leaves(a.dstate.params)]
-        for a in (SurvivalAgent(agent.cfg, *spaces), SurvivalAgent(agent.cfg, *spaces), agent)
+        [np.asarray(x) for x in jax.tree.leaves(a.carry.layer.params)]
+        for a in (Agent(agent.cfg, *spaces), Agent(agent.cfg, *spaces), agent)
     )
     assert len(init) == len(final) > 0
     assert all(map(np.array_equal, init, again)), "D's initialisation is not seeded"

@@ -1,7 +1,7 @@
-"""Avoidance actions f(a): what the agent executes when the gate fires.
+"""Avoidance actions f(a): what the agent executes when the gate fires, registered by name.
 
-The agent acts in the normalised box [-1, 1]^k; every f here takes and returns normalised
-actions, and says in which units it negates.
+The agent acts in the normalised box [-1, 1]^k; every f here takes an :class:`Context` and
+returns a normalised action, and says in which units it negates.
 
 - ``paper``: the paper's f(ρ(s) + ε) = -ρ(s) - ε **in the environment's units**, clipped to the
   action box as the lineage's SCR client clips what it sends. On TORCS (steer in [-1, 1], throttle
@@ -10,23 +10,64 @@ actions, and says in which units it negates.
   becomes brake 1 - a. Not the paper's f (it is what sorl called ``negate`` before 2026-12-12).
 - ``brake``: keep steering, cut the throttle (and press a brake dimension if one is named).
 - ``min-danger``: among the proposal, its reflection and perturbations of it, the one of least D.
+
+Adding an avoidance is one function here decorated with :func:`register`: the choices of
+``survival.avoid`` (and ``--help``) are this registry's names. One that needs D on the device
+also gives ``device``, a pure function that computes its candidate in the step's compiled call
+(``Context.candidate``).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sorl.config import SurvivalConfig
-
-AvoidFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
-"""f(proposed, proposed before clipping, min-danger candidate) -> executed, all normalised."""
+if TYPE_CHECKING:  # sorl.config reads this registry for the choices of survival.avoid
+    from sorl.config import SurvivalConfig
 
 
-def paper(raw: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+@dataclass(frozen=True)
+class Context:
+    """What an avoidance may read at a step where the gate fired (normalised units)."""
+
+    proposed: np.ndarray  # the base policy's action, in the box
+    raw: np.ndarray  # the same before its clip
+    candidate: np.ndarray  # the device's candidate (``device`` rules; else the proposal)
+    low: np.ndarray  # the action box in the environment's units
+    high: np.ndarray
+    cfg: SurvivalConfig
+
+
+#: (predict(obs batch, action batch) -> D, obs, proposed action, key, cfg) -> candidate action
+DeviceRule = Callable[[Callable[[jax.Array, jax.Array], jax.Array], jax.Array, jax.Array,
+                       jax.Array, Any], jax.Array]  # fmt: skip
+
+
+class Avoidance(NamedTuple):
+    host: Callable[[Context], np.ndarray]
+    device: DeviceRule | None  # the candidate computed on the device, with the step
+
+
+REGISTRY: dict[str, Avoidance] = {}
+
+
+def register(*names: str, device: DeviceRule | None = None) -> Callable[[Any], Any]:
+    """Decorator: ``@register("brake")`` makes ``f(ctx) -> action`` the avoidance ``brake``."""
+
+    def deco(fn: Callable[[Context], np.ndarray]) -> Callable[[Context], np.ndarray]:
+        for name in names:
+            REGISTRY[name] = Avoidance(fn, device)
+        return fn
+
+    return deco
+
+
+def paper_action(raw: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
     """-a in the environment's units, clipped to [low, high]; normalised in and out."""
     half = (high - low) / 2.0
     env = low + (np.asarray(raw, np.float32) + 1.0) * half
@@ -34,12 +75,12 @@ def paper(raw: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
     return ((out - low) / half - 1.0).astype(np.float32)
 
 
-def reflect(a: np.ndarray) -> np.ndarray:
+def reflect_action(a: np.ndarray) -> np.ndarray:
     """Reflection about the centre of the action box: -a in normalised units."""
     return (-np.asarray(a, np.float32)).astype(np.float32)
 
 
-def brake(
+def brake_action(
     a: np.ndarray, throttle_dims: Sequence[int], brake_dims: Sequence[int], brake_value: float
 ) -> np.ndarray:
     """Keep steering, cut the throttle to its lowest value, press the brake to ``brake_value``.
@@ -69,24 +110,39 @@ def min_danger(
     return cands[jnp.argmin(d)]
 
 
-def make(
-    sc: SurvivalConfig,
-    low: np.ndarray,
-    high: np.ndarray,
-    user: Callable[[np.ndarray], np.ndarray] | None = None,
-) -> AvoidFn:
-    """The host-side f for ``sc.avoid`` (or a user's f(a) on normalised actions, clipped)."""
-    low = np.asarray(low, np.float32)
-    high = np.asarray(high, np.float32)
+@register("paper")
+def paper(ctx: Context) -> np.ndarray:
+    return paper_action(ctx.raw, ctx.low, ctx.high)
+
+
+@register("reflect", "negate")
+def reflect(ctx: Context) -> np.ndarray:
+    return reflect_action(ctx.proposed)
+
+
+@register("brake")
+def brake(ctx: Context) -> np.ndarray:
+    c = ctx.cfg
+    return brake_action(ctx.proposed, c.brake_throttle_dims, c.brake_dims, c.brake_value)
+
+
+def _min_danger_device(predict: Any, obs: jax.Array, a: jax.Array, key: jax.Array,
+                       cfg: SurvivalConfig) -> jax.Array:  # fmt: skip
+    return min_danger(predict, obs, a, key, cfg.min_danger_candidates, cfg.min_danger_sigma)
+
+
+@register("min-danger", device=_min_danger_device)
+def min_danger_rule(ctx: Context) -> np.ndarray:
+    return np.asarray(ctx.candidate, np.float32)
+
+
+def get(sc: SurvivalConfig, user: Callable[[np.ndarray], np.ndarray] | None = None) -> Avoidance:
+    """The avoidance ``sc.avoid`` names, or a user's f(a) on normalised actions (clipped)."""
     if user is not None:
-        return lambda a, raw, a_min: np.clip(np.asarray(user(a), np.float32), -1.0, 1.0)
-    if sc.avoid == "paper":
-        return lambda a, raw, a_min: paper(raw, low, high)
-    if sc.avoid in ("reflect", "negate"):
-        return lambda a, raw, a_min: reflect(a)
-    if sc.avoid == "brake":
-        t, b, v = sc.brake_throttle_dims, sc.brake_dims, sc.brake_value
-        return lambda a, raw, a_min: brake(a, t, b, v)
-    if sc.avoid == "min-danger":
-        return lambda a, raw, a_min: np.asarray(a_min, np.float32)
-    raise ValueError(f"unknown avoidance {sc.avoid!r}")
+        return Avoidance(lambda ctx: np.clip(np.asarray(user(ctx.proposed), np.float32),
+                                             -1.0, 1.0), None)  # fmt: skip
+    try:
+        return REGISTRY[sc.avoid]
+    except KeyError:
+        raise ValueError(f"unknown avoidance {sc.avoid!r}; choose one of "
+                         f"{', '.join(REGISTRY)}") from None  # fmt: skip

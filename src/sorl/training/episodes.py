@@ -12,13 +12,9 @@ from sorl import interrupt
 from sorl.agent import Agent
 from sorl.diagnostics import SATURATED, saturation
 from sorl.errors import EnvError
+from sorl.seeds import episode_seed
 from sorl.training.records import Progress
 from sorl.training.traces import Traces
-
-
-def episode_seed(seed: int, episode: int, stream: int = 0) -> int:
-    """Reset seed of an episode: a function of (seed, episode), so a resumed run sees the same."""
-    return int(np.random.SeedSequence([seed, stream, episode]).generate_state(1)[0])
 
 
 def check_obs(obs: Any, where: str) -> np.ndarray:
@@ -44,23 +40,20 @@ def train_episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress, traces: 
     ret, n = 0.0, 0
     term = trunc = False
     info: dict[str, Any] = {}
-    trace = traces.for_episode(prog.episode)
+    trace = traces.for_episode(prog.episode, agent.layer.step_columns)
     sat = np.zeros(agent.act_dim, np.int64)
     top = np.zeros(agent.act_dim, np.int64)  # at the upper edge: full throttle, full brake
     prepared = None  # this step's action, when the last step's update call computed it
     ended = False  # the episode's last step is counted: a stop after it does not cut it
     try:
         while True:
-            a, g = agent.explore(obs, prepared)
-            raw = agent.raw_action
-            if raw is not None:
-                sat += np.abs(raw) >= SATURATED  # the actor's tanh at the box's edge
-                top += raw >= SATURATED
-            executed = agent.to_env(a)
+            act = agent.explore(obs, prepared)
+            sat += np.abs(act.raw) >= SATURATED  # the actor's tanh at the box's edge
+            top += act.raw >= SATURATED
+            executed = agent.to_env(act.action)
             next_obs, r, term, trunc, info = env.step(executed)
             if trace is not None:
-                p = g.get("proposed")
-                trace.add(float(r), g, info, executed, executed if p is None else agent.to_env(p))
+                trace.add(float(r), act.facts, info, executed, agent.to_env(act.proposed))
             next_obs = check_obs(next_obs, f"at step {prog.step}")
             last = term or trunc or (cfg.steps and prog.step + 1 >= cfg.steps)
             # The transition, its count and the update (with the next action when there is a
@@ -68,7 +61,7 @@ def train_episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress, traces: 
             # its result would leave the agent's donated state deleted, and one after the
             # transition is stored but before it is counted would lose its step from ``prog``.
             with interrupt.atomic():
-                agent.observe(obs, a, float(r), next_obs, bool(term), bool(trunc))
+                agent.observe(obs, act, float(r), next_obs, bool(term), bool(trunc))
                 ret += float(r)
                 n += 1
                 prog.step += 1

@@ -1,5 +1,6 @@
-"""Evaluations: noise-free episodes (and, for SO agents, episodes through the gate), their
-record in ``evals.jsonl``, and the convergence rule that may end the run."""
+"""Evaluations: noise-free episodes in each of the agent's evaluation modes (``"policy"``, and
+the layer's: SO agents' ``"gated"``), their record in ``evals.jsonl``, and the convergence rule
+that may end the run."""
 
 from __future__ import annotations
 
@@ -20,7 +21,8 @@ from sorl.diagnostics import (
     saturation,
 )
 from sorl.runlog import JsonLines, Scalars
-from sorl.training.episodes import check_obs, episode_seed
+from sorl.seeds import EVAL_EPISODES, episode_seed
+from sorl.training.episodes import check_obs
 from sorl.training.records import Progress
 from sorl.training.traces import Trace, Traces
 
@@ -31,12 +33,13 @@ def evaluate(
     episodes: int,
     seed: int,
     index: int,
-    gate: bool = False,
+    mode: str = "policy",
     marks: tuple[int, ...] = (),
     trace: bool = False,
     observer: Any = None,
 ) -> dict[str, Any]:
-    """Deterministic episodes without noise (and, with ``gate``, through the survival gate).
+    """Deterministic episodes without noise, in evaluation mode ``mode`` (one of the agent's
+    ``eval_modes``: ``"gated"`` runs an SO agent through its survival gate).
 
     Besides the means it returns ``digest`` (a hash of every executed action: equal digests are
     the same drive), ``saturated`` (per action component, the fraction of steps whose policy
@@ -44,9 +47,12 @@ def evaluate(
     (distance raced, where the env reports it), per step of ``marks`` the return and survival up
     to that step (``return_at``, ``survived_at``), and with ``trace`` the first episode's
     per-step ``trace``. ``observer`` (e.g. :class:`sorl.video.EpisodeRecorder`) is told of
-    every reset (``reset(k, obs, info)``) and step (``step(obs, action, reward, info, gate)``,
-    ``gate`` with the gate's ``danger`` and ``fired``, empty when ungated)."""
-    rets, lens, survived, fired, dists = [], [], [], [], []
+    every reset (``reset(k, obs, info)``) and step (``step(obs, action, reward, info, facts)``,
+    ``facts`` the policy's per-step facts: the gate's ``danger`` and ``fired``, empty in
+    ``"policy"`` mode). The policy's per-episode counts (:meth:`EvalPolicy.stats`: the gate's
+    ``gate_activations``) are averaged under their own names."""
+    rets, lens, survived, dists = [], [], [], []
+    counts: dict[str, list[float]] = {}
     failures: list[str] = []  # sim_failure of the episodes the simulator cut short
     actions: list[np.ndarray] = []
     sat = np.zeros(agent.act_dim, np.int64)
@@ -54,19 +60,18 @@ def evaluate(
     at: dict[int, list[float]] = {m: [] for m in marks}
     alive_at: dict[int, list[bool]] = {m: [] for m in marks}
     tr: Trace | None = None
-    policy = agent.eval_policy("gated" if gate else "policy")
+    policy = agent.eval_policy(mode)
     for k in range(episodes):
-        obs, info = env.reset(seed=episode_seed(seed, index * 1000 + k, stream=1))
+        obs, info = env.reset(seed=episode_seed(seed, index * 1000 + k, stream=EVAL_EPISODES))
         if observer is not None:
             observer.reset(k, obs, info)
         policy.reset()
-        t = Trace() if trace and k == 0 else None
-        ret, n, f = 0.0, 0, 0
+        t = Trace(agent.layer.step_columns) if trace and k == 0 else None
+        ret, n = 0.0, 0
         partial: dict[int, float] = {}
         while True:
             obs = check_obs(obs, "during evaluation")
             a, gi = policy.act(obs)
-            f += gi.get("fired", False)
             na = agent.to_norm(a)
             sat += np.abs(na) >= SATURATED
             top += na >= SATURATED
@@ -96,13 +101,14 @@ def evaluate(
             failures.append(str(info["sim_failure"]))
         if "distance" in info:
             dists.append(float(info["distance"]))
-        fired.append(f)
+        for name, v in policy.stats().items():
+            counts.setdefault(name, []).append(v)
         tr = tr or t
     out: dict[str, Any] = {
         "return": float(np.mean(rets)),
         "length": float(np.mean(lens)),
         "survived": float(np.mean(survived)),
-        "gate_activations": float(np.mean(fired)),
+        **{name: float(np.mean(v)) for name, v in counts.items()},
         "returns": rets,
         "sim_failures": failures,
         "digest": digest(actions),
@@ -119,10 +125,21 @@ def evaluate(
     return out
 
 
+#: What :func:`evaluate` returns besides the policy's own counts.
+_MEANS_AND_MORE = frozenset({"return", "length", "survived", "returns", "sim_failures", "digest",
+                             "saturated", "saturated_high", "distance", "return_at",
+                             "survived_at", "trace"})  # fmt: skip
+
+
 class Evaluations:
-    """The loop's evaluation hook: an evaluation every ``eval_every`` episodes (and, for SO
-    agents, one through the gate), logged, traced and scored by the convergence rule; the
-    frozen and collapsed marks follow it. ``rows``: the evaluation log so far (a resumed run's)."""
+    """The loop's evaluation hook: an evaluation every ``eval_every`` episodes in each of the
+    agent's evaluation modes, logged, traced and scored by the convergence rule (on the
+    ``"policy"`` mode); the frozen and collapsed marks follow it. ``rows``: the evaluation log
+    so far (a resumed run's).
+
+    Mode ``m`` other than ``"policy"`` is recorded as ``eval_return_m``, ``eval_length_m``,
+    ``eval_survived_m`` and its policy's counts as ``eval_<count>`` (SO agents:
+    ``eval_return_gated``, ``eval_gate_activations``)."""
 
     def __init__(self, agent: Agent, env: gym.Env, prog: Progress, log: JsonLines,
                  scalars: Scalars, traces: Traces, on_first_pass: Callable[[], None],
@@ -140,18 +157,18 @@ class Evaluations:
     def __call__(self) -> dict[str, Any]:
         prog = self.prog
         prog.eval_pending = True
-        ev = self._evaluate()
+        ev, extra = self._evaluate()
         prog.eval_pending = False
         prog.frozen_episode = frozen_since(self.rows, self.cfg.frozen_evals, self.explore_end)
         prog.collapsed_episode = collapsed_since(self.rows, self.cfg.frozen_evals)
-        # the ungated evaluation's gate_activations is 0 by construction
-        prog.last_eval = {k: v for k, v in ev.items() if k in (
-            "return", "length", "survived", "return_gated", "gate_activations_gated")}
+        # without the per-episode returns: a resumed run's summary keeps it
+        prog.last_eval = {**{k: ev[k] for k in ("return", "length", "survived")}, **extra}
         if prog.first_pass_episode == prog.episode:
             self.on_first_pass()  # the agent as it passed: first-pass.pkl
         return ev
 
-    def _evaluate(self) -> dict[str, Any]:
+    def _evaluate(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        """(the evaluation's results, what the other modes add to them: ``return_gated``...)."""
         agent, cfg, prog = self.agent, self.cfg, self.prog
         ev = evaluate(agent, self.env, cfg.eval_episodes, cfg.seed, prog.evals,
                       marks=cfg.eval_marks, trace=self.traces.evaluations)  # fmt: skip
@@ -171,15 +188,20 @@ class Evaluations:
             prog.best_eval = ev["return"]
             self.traces.save_best_eval(trace)
         failures = list(ev["sim_failures"])
-        gated = "gated" in agent.eval_modes
-        if gated:
-            evg = evaluate(agent, self.env, cfg.eval_episodes, cfg.seed, prog.evals, gate=True)
-            rec.update({"eval_return_gated": evg["return"], "eval_length_gated": evg["length"],
-                        "eval_survived_gated": evg["survived"],
-                        "eval_gate_activations": evg["gate_activations"]})  # fmt: skip
-            failures += evg["sim_failures"]
-            ev = {**ev, "return_gated": evg["return"],
-                  "gate_activations_gated": evg["gate_activations"]}
+        scalars = {"eval/return": ev["return"], "eval/survived": ev["survived"],
+                   "eval/distance": rec.get("eval_distance")}  # fmt: skip
+        extra: dict[str, Any] = {}
+        for mode in agent.eval_modes[1:]:
+            evm = evaluate(agent, self.env, cfg.eval_episodes, cfg.seed, prog.evals, mode=mode)
+            counts = [k for k in evm if k not in _MEANS_AND_MORE]
+            rec.update({f"eval_{k}_{mode}": evm[k] for k in ("return", "length", "survived")})
+            rec.update({f"eval_{k}": evm[k] for k in counts})
+            failures += evm["sim_failures"]
+            extra.update({f"return_{mode}": evm["return"],
+                          **{f"{k}_{mode}": evm[k] for k in counts}})  # fmt: skip
+            scalars[f"eval/return_{mode}"] = evm["return"]
+            scalars.update({f"eval/{k}": evm[k] for k in counts})
+        ev = {**ev, **extra}
         if failures:
             # A partial return is not the agent's: readers must be able to drop this evaluation.
             rec["sim_failure"] = ",".join(failures)
@@ -188,16 +210,12 @@ class Evaluations:
         prog.eval_lines += 1
         self.log.write(rec)
         self.rows.append(rec)
-        self.scalars.add("eval/return", ev["return"], prog.step)
-        self.scalars.add("eval/survived", ev["survived"], prog.step)
-        self.scalars.add("eval/distance", rec.get("eval_distance"), prog.step)
-        if gated:
-            self.scalars.add("eval/return_gated", rec["eval_return_gated"], prog.step)
-            self.scalars.add("eval/gate_activations", rec["eval_gate_activations"], prog.step)
+        for name, v in scalars.items():
+            self.scalars.add(name, v, prog.step)
         if cfg.stop_after_evals:
             self._score(ev["return"] >= cfg.stop_return and ev["survived"] >= 1.0
                         and not failures)  # fmt: skip
-        return ev
+        return ev, extra
 
     def _score(self, passed: bool) -> None:
         """The convergence rule: ``stop_after_evals`` passing evaluations in a row; the first

@@ -25,9 +25,8 @@ from sorl.training.monitor import Monitor
 from sorl.training.records import DEADLINE, Progress
 from sorl.training.traces import Traces
 
-#: What TensorBoard gets of each training episode's record.
-_TRAIN_SCALARS = ("return", "length", "terminated", "gate_activations", "mean_danger",
-                  "danger_loss", "critic_loss", "actor_loss")  # fmt: skip
+#: What TensorBoard gets of each training episode's record, beside the agent's columns.
+_TRAIN_SCALARS = ("return", "length", "terminated")
 
 
 def run(
@@ -63,7 +62,7 @@ def run(
     )
     scalars = Scalars(rd / records.TENSORBOARD if cfg.tensorboard else None,
                       purge_step=prog.step if resume else None)  # fmt: skip
-    monitor = Monitor(cfg, prog, rd, resume)
+    monitor = Monitor(agent, prog, rd, resume)
     ckpts = Checkpoints(agent, prog, rd, (episodes_log, evals_log, monitor))
     traces = Traces(cfg.trace_every, rd)
     evals = Evaluations(agent, eval_env if eval_env is not None else env, prog, evals_log,
@@ -88,14 +87,14 @@ def run(
                 prog.episode += whole
                 if rec["length"]:
                     # its steps are in the counters and the replay: logged (as censored if cut)
-                    _log_episode(episodes_log, prog, rec, t0)
+                    _log_episode(agent, episodes_log, prog, rec, t0)
                 # an evaluation due after it comes first when the run resumes
                 prog.eval_pending = whole and evals.due()
                 raise KeyboardInterrupt
             rec.update(_finite_losses(agent, prog.step, rd / records.CKPT))
             prog.episode += 1
-            _log_episode(episodes_log, prog, rec, t0)
-            for k in _TRAIN_SCALARS:
+            _log_episode(agent, episodes_log, prog, rec, t0)
+            for k in (*_TRAIN_SCALARS, *agent.episode_columns):
                 scalars.add(f"train/{k}", rec.get(k), prog.step)
             scalars.add("time/steps_per_s", monitor.steps_per_s(prog), prog.step)
             if evals.due():
@@ -125,7 +124,7 @@ def _restore(agent: Agent, rd: Path, episodes_log: JsonLines, evals_log: JsonLin
     """The checkpoint's agent and counters, the logs cut back to them."""
     payload = checkpoint.load(rd / records.CKPT)
     agent.load_state_dict(payload["agent"])
-    prog = Progress(**payload["progress"])
+    prog = records.progress_from(payload["progress"])
     if prog.stop_reason != "converged":
         # the budget may have grown; "interrupted" is no longer true once it continues
         prog.done, prog.stop_reason = False, ""
@@ -202,20 +201,12 @@ class Checkpoints:
             self.saved_at = time.monotonic()
 
 
-def _log_episode(log: JsonLines, prog: Progress, rec: dict[str, Any], t0: float) -> None:
+def _log_episode(agent: Agent, log: JsonLines, prog: Progress, rec: dict[str, Any],
+                 t0: float) -> None:  # fmt: skip
     rec["wall_s"] = round(time.perf_counter() - t0, 3)
     log.write(rec)
     prog.episode_lines += 1
-    _count_gate(prog, rec)
-
-
-def _count_gate(prog: Progress, rec: dict[str, Any]) -> None:
-    fired = int(rec.get("gate_activations") or 0)
-    prog.gate_total += fired
-    prog.gate_episodes += fired > 0
-    if rec.get("mean_danger") is not None and math.isfinite(rec["mean_danger"]):
-        prog.danger_sum += float(rec["mean_danger"])
-        prog.danger_episodes += 1
+    agent.layer.tally(prog.totals, rec)
 
 
 def _safety(cfg: Any, prog: Progress, rd: Path) -> dict[str, Any]:
@@ -241,7 +232,7 @@ def _summary(agent: Agent, prog: Progress, rd: Path) -> dict[str, Any]:
         "collapsed": prog.collapsed_episode is not None,
         "collapsed_episode": prog.collapsed_episode,
     }  # fmt: skip
-    summary.update(agent.run_stats(vars(prog)))  # e.g. the survival gate's firings
+    summary.update(agent.run_stats(prog.totals))  # e.g. the survival gate's firings
     summary["safety"] = _safety(cfg, prog, rd)
     if prog.stop_reason != DEADLINE:
         checkpoint.write_bytes_atomic(

@@ -14,11 +14,10 @@ from sorl.runlog import CsvLog
 from sorl.training import records
 from sorl.training.records import Progress
 
-CSV_COLUMNS = (
-    "episode", "step", "wall_s", "steps_per_s", "return", "length", "terminated", "truncated",
-    "gate_activations", "mean_danger", "critic_loss", "actor_loss", "danger_loss",
-    "eval_return", "eval_return_gated",
-)  # fmt: skip
+#: ``progress.csv``'s first columns; the agent's own (its layer's, its losses) and one
+#: evaluation return per evaluation mode follow (:meth:`Monitor.csv_columns`).
+CSV_COLUMNS = ("episode", "step", "wall_s", "steps_per_s", "return", "length", "terminated",
+               "truncated")  # fmt: skip
 
 
 def clock(s: float) -> str:
@@ -33,8 +32,10 @@ class Monitor:
     ``log_every_s`` and at the end (as SB3's ``verbose=1`` does for logs and schedulers). Also
     ``progress.csv``, one row per episode."""
 
-    def __init__(self, cfg: Any, prog: Progress, rd: Path, resume: bool):
-        self.cfg = cfg
+    def __init__(self, agent: Any, prog: Progress, rd: Path, resume: bool):
+        self.cfg = cfg = agent.cfg
+        self.layer = agent.layer
+        self.modes = agent.eval_modes[1:]
         self._t0, self._step0 = time.perf_counter(), prog.step
         self._returns: deque[float] = deque(maxlen=10)
         self._last_line = -math.inf
@@ -43,7 +44,7 @@ class Monitor:
         self._rec: dict[str, Any] | None = None
         self._ev: dict[str, Any] | None = prog.last_eval
         self._prog = prog
-        self.csv: CsvLog | None = CsvLog(rd / records.PROGRESS_CSV, CSV_COLUMNS)
+        self.csv: CsvLog | None = CsvLog(rd / records.PROGRESS_CSV, self.csv_columns(agent))
         self.csv.truncate(prog.episode if resume else 0)
         self._p: Any = None
         self._plain = False
@@ -66,6 +67,12 @@ class Monitor:
             )
         else:
             self._plain = cfg.log_every_s > 0
+
+    @staticmethod
+    def csv_columns(agent: Any) -> tuple[str, ...]:
+        """``progress.csv``'s columns for ``agent``."""
+        modes = tuple(f"eval_return_{m}" for m in agent.eval_modes[1:])
+        return (*CSV_COLUMNS, *agent.episode_columns, "eval_return", *modes)
 
     # -- arithmetic ----------------------------------------------------------------------------
     def steps_per_s(self, prog: Progress) -> float:
@@ -97,16 +104,12 @@ class Monitor:
             mean, n = sum(self._returns) / len(self._returns), len(self._returns)
             parts.append(f"ret {rec['return']:.1f} avg{n} {mean:.1f}" if bar else
                          f"return {rec['return']:.1f} (mean of last {n}: {mean:.1f})")
-            if "gate_activations" in rec:  # a survival agent's episode
-                fired, d = rec.get("gate_activations", 0), rec.get("mean_danger")
-                parts.append(f"gate {fired} ({prog.gate_total})" if bar else
-                             f"gate {fired} (total {prog.gate_total} in {prog.gate_episodes} "
-                             "episodes)")
-                parts.append(("D " if bar else "danger ") + ("-" if d is None else f"{d:.3f}"))
+            parts += self.layer.status(rec, prog.totals, bar)
         if self._ev is not None:
             ev = f"eval {self._ev['return']:.1f}"
-            if self._ev.get("return_gated") is not None:
-                ev += f"{'/' if bar else ' gated '}{self._ev['return_gated']:.1f}"
+            for m in self.modes:
+                if self._ev.get(f"return_{m}") is not None:
+                    ev += f"{'/' if bar else f' {m} '}{self._ev[f'return_{m}']:.1f}"
             parts.append(ev)
         if prog.frozen_episode is not None:
             parts.append(f"FROZEN since ep {prog.frozen_episode}")
@@ -139,7 +142,7 @@ class Monitor:
             row = {**rec, "steps_per_s": round(self.steps_per_s(prog), 2)}
             if new_eval and ev is not None:
                 row["eval_return"] = ev["return"]
-                row["eval_return_gated"] = ev.get("return_gated")
+                row.update({f"eval_return_{m}": ev.get(f"return_{m}") for m in self.modes})
             self.csv.write(row)
         if self._p is not None:
             self._p.update(self._task, completed=prog.step, total=self._total(prog),

@@ -63,11 +63,9 @@ class Progress:
     last_eval: dict[str, Any] | None = None
     # Training episodes before the first evaluation that counted toward stop_after_evals.
     first_pass_episode: int | None = None
-    # The survival layer's signal over the whole run, for the summary and the status lines.
-    gate_total: int = 0
-    gate_episodes: int = 0
-    danger_sum: float = 0.0
-    danger_episodes: int = 0
+    # The agent's totals over the run's logged episodes (its layer's ``tally``: the survival
+    # gate's firings), for the summary and the status lines.
+    totals: dict[str, float] = dataclasses.field(default_factory=dict)
     # The best ungated evaluation return so far (its trace is BEST_EVAL_TRACE).
     best_eval: float | None = None
     # Training episode since which the evaluations repeat one trajectory after exploration
@@ -85,6 +83,22 @@ class Progress:
     episode_lines: int = -1
 
 
+#: Progress fields of checkpoints written before the agent kept its own totals (2026-12-24),
+#: now keys of ``Progress.totals``.
+_OLD_TOTALS = ("gate_total", "gate_episodes", "danger_sum", "danger_episodes")
+
+
+def progress_from(saved: dict[str, Any]) -> Progress:
+    """A checkpoint's :class:`Progress`, from today's format or an older one."""
+    saved = dict(saved)
+    old = {k: saved.pop(k) for k in _OLD_TOTALS if k in saved}
+    prog = Progress(**saved)
+    if old and not prog.totals:
+        # a base agent's were all 0: its layer never counted them
+        prog.totals = {k: v for k, v in old.items() if v} if any(old.values()) else {}
+    return prog
+
+
 def last_eval_from_log(path: Path) -> dict[str, Any] | None:
     """The last evaluation of a run whose checkpoint predates ``Progress.last_eval``."""
     rows = read_jsonl(path)
@@ -93,7 +107,9 @@ def last_eval_from_log(path: Path) -> dict[str, Any] | None:
     r = rows[-1]
     out = {"return": r.get("eval_return"), "length": r.get("eval_length"),
            "survived": r.get("eval_survived")}
-    if "eval_return_gated" in r:
-        out["return_gated"] = r["eval_return_gated"]
-        out["gate_activations_gated"] = r.get("eval_gate_activations")
+    # another evaluation mode's return (an SO agent's eval_return_gated); such old logs do not
+    # say which of their counts belongs to which mode, so the counts are not carried
+    for k, v in r.items():
+        if k.startswith("eval_return_") and k != "eval_return_at":
+            out[k.removeprefix("eval_")] = v
     return out

@@ -72,11 +72,7 @@ def flops_per_update(agent: Any) -> float:
     """XLA's FLOP count of one gradient update of ``agent`` (with the NA function's update for
     survival agents, which run both in one compiled step)."""
     batch = agent.replay.gather(np.zeros(agent.algo.batch_size, np.int64))
-    fns = getattr(agent, "step_fns", None)
-    if fns is not None:  # the survival layer's step
-        idx = np.zeros(agent.cfg.survival.batch_size, np.int32)
-        return _flops(fns.update.lower(agent._carry(), batch, agent.drows.rows, idx))
-    return _flops(agent._update.lower(agent.state, batch, agent.key))
+    return _flops(agent.step.learn.lower(agent.carry, batch, agent.layer.probe_batch()))
 
 
 def lower_bound_s(updates: int, flops: float, rate: float) -> float:

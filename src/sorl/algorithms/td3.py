@@ -2,15 +2,50 @@
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
-from sorl.agents.base import Algorithm, Batch, Metrics
-from sorl.config import TD3Config
+from sorl.algorithms.base import Algorithm, Batch, Metrics, Noise, OffPolicyConfig, register
+from sorl.errors import ConfigError
 from sorl.nets import Actor, TwinCritic, copy_tree, polyak
+from sorl.noise import Gaussian
+
+
+@register("td3")
+@dataclass
+class TD3Config(OffPolicyConfig):
+    """TD3 (Fujimoto et al. 2018) with its published defaults."""
+
+    policy_delay: int = 2
+    """Critic updates per actor and target-network update."""
+    target_noise: float = 0.2
+    """Std of the target policy smoothing noise, in normalised action units."""
+    noise_clip: float = 0.5
+    """Clip of the target policy smoothing noise, in normalised action units."""
+    exploration_noise: float = 0.1
+    """Std of the Gaussian exploration noise, in normalised action units."""
+
+    def build(self, obs_dim: int, act_dim: int) -> Algorithm:
+        return make(self, obs_dim, act_dim)
+
+    def make_noise(self, act_dim: int, low: np.ndarray, high: np.ndarray,
+                   rng: np.random.Generator) -> Noise:  # fmt: skip
+        return Gaussian(act_dim, self.exploration_noise, rng)
+
+    def check(self) -> None:
+        super().check()
+        for name in ("exploration_noise", "noise_clip", "target_noise"):
+            v = getattr(self, name)
+            if not (v >= 0 and math.isfinite(v)):
+                raise ConfigError(f"td3.{name} must be a number >= 0, got {v}")
+        if self.policy_delay < 1:
+            raise ConfigError("td3.policy_delay must be >= 1")
 
 
 class TD3State(NamedTuple):
@@ -100,4 +135,4 @@ def make(cfg: TD3Config, obs_dim: int, act_dim: int) -> Algorithm:
         new = TD3State(pa, pc, at, ct, aopt, copt, state.step + 1)
         return new, {"critic_loss": lc, "actor_loss": la}
 
-    return Algorithm("td3", init, act, policy, update, True, cfg.batch_size, cfg.buffer_size)
+    return Algorithm("td3", init, act, policy, update, cfg.batch_size, cfg.buffer_size)

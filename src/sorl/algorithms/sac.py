@@ -2,15 +2,39 @@
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import optax
 
-from sorl.agents.base import Algorithm, Batch, Metrics
-from sorl.config import SACConfig
+from sorl.algorithms.base import Algorithm, Batch, Metrics, OffPolicyConfig, register
+from sorl.errors import ConfigError
 from sorl.nets import GaussianActor, TwinCritic, copy_tree, polyak
+
+
+@register("sac")
+@dataclass
+class SACConfig(OffPolicyConfig):
+    """SAC (Haarnoja et al. 2018, automatic temperature) with its published defaults; it
+    samples its own exploration (no host noise)."""
+
+    alpha_lr: float = 3e-4
+    """Adam learning rate of the entropy temperature alpha."""
+    init_alpha: float = 1.0
+    """Initial entropy temperature alpha."""
+    target_entropy: float | None = None
+    """Target entropy of the temperature update (None: -dim(A), the published heuristic)."""
+
+    def build(self, obs_dim: int, act_dim: int) -> Algorithm:
+        return make(self, obs_dim, act_dim)
+
+    def check(self) -> None:
+        super().check()
+        if not (self.init_alpha > 0 and math.isfinite(self.init_alpha)):
+            raise ConfigError(f"sac.init_alpha must be a positive number, got {self.init_alpha}")
 
 
 class SACState(NamedTuple):
@@ -99,4 +123,4 @@ def make(cfg: SACConfig, obs_dim: int, act_dim: int) -> Algorithm:
         )
         return new, {"critic_loss": lc, "actor_loss": la, "alpha": jnp.exp(log_alpha)}
 
-    return Algorithm("sac", init, act, policy, update, False, cfg.batch_size, cfg.buffer_size)
+    return Algorithm("sac", init, act, policy, update, cfg.batch_size, cfg.buffer_size)

@@ -1,0 +1,140 @@
+"""What a layer adds to a base algorithm, and the empty layer (:class:`Layer`) of the base
+agents.
+
+An :class:`sorl.agent.Agent` is a base algorithm composed with one layer. The layer's device
+part (:class:`sorl.step.LayerCore`) rides in the agent's compiled calls; its host part, a
+subclass of :class:`Layer`, decides from a step's output what is executed, learns from the
+episodes, and names what the loop and the records show of it: its evaluation modes, its
+columns, its totals. The loop iterates over those names and knows no layer by name.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from types import MappingProxyType
+from typing import TYPE_CHECKING, Any, NamedTuple
+
+import numpy as np
+
+from sorl.step import NO_LAYER, LayerCore, StepOut
+
+if TYPE_CHECKING:
+    from sorl.agent import Agent, EvalPolicy
+    from sorl.config import TrainConfig
+
+
+class Act(NamedTuple):
+    """One exploring step, as the agent chose it: everything the step decided travels here,
+    from :meth:`Agent.explore` to :meth:`Agent.observe` and the loop's records."""
+
+    action: np.ndarray  # executed, normalised
+    proposed: np.ndarray  # the base policy's (noise included), in the box
+    raw: np.ndarray  # the proposal before its clip to the box
+    facts: Mapping[str, Any]  # the layer's per-step facts (the gate's: fired, danger)
+
+
+class Layer:
+    """The empty layer: the base algorithm alone. Subclasses override what they add."""
+
+    #: key of the layer's part of a checkpoint's agent state ("" : none)
+    name = ""
+    #: the layer's device part
+    core: LayerCore = NO_LAYER
+    #: evaluation modes the layer adds beside ``"policy"`` (:meth:`eval_policy`)
+    eval_modes: tuple[str, ...] = ()
+    #: keys of the layer's per-episode record that ``progress.csv`` shows, before the losses
+    episode_columns: tuple[str, ...] = ()
+    #: the layer's loss in the episode record and ``progress.csv`` (after the base's losses)
+    loss_columns: tuple[str, ...] = ()
+    #: per-step trace columns from :attr:`Act.facts`, with the value of a step without one
+    step_columns: Mapping[str, float] = MappingProxyType({})
+    #: the layer's updates per environment step
+    updates_per_step = 0
+
+    def init(self, seed: int) -> tuple[Any, Any]:
+        """(the layer's device state, its key) for a run of ``seed``."""
+        return None, None
+
+    def inputs(self) -> Any:
+        """The layer's host inputs of the next exploring step."""
+        return ()
+
+    def decide(self, out: StepOut, obs: np.ndarray) -> Act:
+        """The step's executed action from the compiled step's output."""
+        return Act(out.action, out.action, out.raw, {})
+
+    def stored(self, act: Act) -> np.ndarray | None:
+        """The action the replay stores for ``act`` when the layer overrides the base's rule
+        (None: the base's rule on :meth:`pair`)."""
+        return None
+
+    def pair(self, act: Act) -> np.ndarray:
+        """The action the step's transition is learnt under."""
+        return act.action
+
+    def observe(self, obs: np.ndarray, act: Act, reward: float) -> None:
+        """A step was taken."""
+
+    def batch(self) -> Any:
+        """The layer's next minibatch for its update, or None while it has nothing to learn."""
+        return None
+
+    def probe_batch(self) -> Any:
+        """A minibatch of :meth:`batch`'s shapes, drawing nothing (XLA's cost analysis)."""
+        return None
+
+    def begin_episode(self) -> None:
+        pass
+
+    def end_episode(self, terminated: bool, truncated: bool,
+                    info: dict[str, Any]) -> dict[str, Any]:  # fmt: skip
+        """Close the episode; what its record adds."""
+        return {}
+
+    def learned(self, loss: Any) -> None:
+        """The loss of the layer's last update (a device scalar)."""
+
+    def losses(self) -> dict[str, float]:
+        return {}
+
+    # -- what the loop, the monitor and the records show --------------------------------------
+    def tally(self, totals: dict[str, float], rec: Mapping[str, Any]) -> None:
+        """Add episode record ``rec`` to the run's ``totals`` (checkpointed with the progress)."""
+
+    def run_stats(self, totals: Mapping[str, float]) -> dict[str, Any]:
+        """What a run's summary adds, from its totals."""
+        return {}
+
+    def status(self, rec: Mapping[str, Any], totals: Mapping[str, float], short: bool) -> list[str]:
+        """Parts of a status line after episode ``rec``; ``short``: beside a progress bar."""
+        return []
+
+    def since_eval(self) -> dict[str, Any]:
+        """What an evaluation's record adds from the training episodes since the last one."""
+        return {}
+
+    def eval_policy(self, agent: Agent, mode: str) -> EvalPolicy:
+        raise KeyError(mode)
+
+    # -- persistence ---------------------------------------------------------------------------
+    def state_dict(self, state: Any, key: Any) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, d: Mapping[str, Any], like: Any) -> tuple[Any, Any]:
+        """(device state, key) restored from ``d``; ``like``: the state of the same shapes."""
+        return None, None
+
+
+def make_layer(cfg: TrainConfig, obs_dim: int, act_dim: int, low: np.ndarray,
+               high: np.ndarray, label: Any = None, avoid: Any = None) -> Layer:  # fmt: skip
+    """The layer ``cfg.algo`` names: the survival layer for ``so-`` algorithms, else none.
+    ``label``/``avoid``: a user's f_d(i, n) / f(a) in place of the configured one."""
+    if cfg.survival_enabled:
+        from sorl.survival.layer import SurvivalLayer
+
+        return SurvivalLayer(cfg, obs_dim, act_dim, low, high, label, avoid)
+    if label is not None or avoid is not None:
+        from sorl.errors import ConfigError
+
+        raise ConfigError(f"label/avoid apply to the survival layer; use so-{cfg.algo}")
+    return Layer()
