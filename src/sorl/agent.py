@@ -123,6 +123,10 @@ class Agent:
         """The base algorithm's training state (actor, critics, targets, optimisers)."""
         return self.carry.base
 
+    @state.setter
+    def state(self, value: Any) -> None:
+        self.carry = self.carry._replace(base=value)
+
     @property
     def eval_modes(self) -> tuple[str, ...]:
         """The ways an evaluation runs this agent (:meth:`eval_policy`): ``"policy"``, the

@@ -1,6 +1,5 @@
-"""Evaluations: noise-free episodes in each of the agent's evaluation modes (``"policy"``, and
-the layer's: SO agents' ``"gated"``), their record in ``evals.jsonl``, and the convergence rule
-that may end the run."""
+"""Evaluations: noise-free episodes in each of the agent's evaluation modes (``"policy"``, then
+its layer's), their record in ``evals.jsonl``, and the convergence rule that may end the run."""
 
 from __future__ import annotations
 
@@ -39,7 +38,7 @@ def evaluate(
     observer: Any = None,
 ) -> dict[str, Any]:
     """Deterministic episodes without noise, in evaluation mode ``mode`` (one of the agent's
-    ``eval_modes``: ``"gated"`` runs an SO agent through its survival gate).
+    ``eval_modes``).
 
     Besides the means it returns ``digest`` (a hash of every executed action: equal digests are
     the same drive), ``saturated`` (per action component, the fraction of steps whose policy
@@ -48,9 +47,9 @@ def evaluate(
     to that step (``return_at``, ``survived_at``), and with ``trace`` the first episode's
     per-step ``trace``. ``observer`` (e.g. :class:`sorl.video.EpisodeRecorder`) is told of
     every reset (``reset(k, obs, info)``) and step (``step(obs, action, reward, info, facts)``,
-    ``facts`` the policy's per-step facts: the gate's ``danger`` and ``fired``, empty in
-    ``"policy"`` mode). The policy's per-episode counts (:meth:`EvalPolicy.stats`: the gate's
-    ``gate_activations``) are averaged under their own names."""
+    ``facts`` the policy's per-step facts, empty in ``"policy"`` mode). The policy's
+    per-episode counts (:meth:`sorl.agent.EvalPolicy.stats`) are averaged under their own
+    names."""
     rets, lens, survived, dists = [], [], [], []
     counts: dict[str, list[float]] = {}
     failures: list[str] = []  # sim_failure of the episodes the simulator cut short
@@ -138,8 +137,7 @@ class Evaluations:
     so far (a resumed run's).
 
     Mode ``m`` other than ``"policy"`` is recorded as ``eval_return_m``, ``eval_length_m``,
-    ``eval_survived_m`` and its policy's counts as ``eval_<count>`` (SO agents:
-    ``eval_return_gated``, ``eval_gate_activations``)."""
+    ``eval_survived_m`` and its policy's counts as ``eval_<count>`` (docs/metrics.md)."""
 
     def __init__(self, agent: Agent, env: gym.Env, prog: Progress, log: JsonLines,
                  scalars: Scalars, traces: Traces, on_first_pass: Callable[[], None],
@@ -168,7 +166,8 @@ class Evaluations:
         return ev
 
     def _evaluate(self) -> tuple[dict[str, Any], dict[str, Any]]:
-        """(the evaluation's results, what the other modes add to them: ``return_gated``...)."""
+        """(the evaluation's results, what the other modes add to them: ``return_<mode>``,
+        ``<count>_<mode>``)."""
         agent, cfg, prog = self.agent, self.cfg, self.prog
         ev = evaluate(agent, self.env, cfg.eval_episodes, cfg.seed, prog.evals,
                       marks=cfg.eval_marks, trace=self.traces.evaluations)  # fmt: skip

@@ -232,7 +232,7 @@ def _summary(agent: Agent, prog: Progress, rd: Path) -> dict[str, Any]:
         "collapsed": prog.collapsed_episode is not None,
         "collapsed_episode": prog.collapsed_episode,
     }  # fmt: skip
-    summary.update(agent.run_stats(prog.totals))  # e.g. the survival gate's firings
+    summary.update(agent.run_stats(prog.totals))
     summary["safety"] = _safety(cfg, prog, rd)
     if prog.stop_reason != DEADLINE:
         checkpoint.write_bytes_atomic(

@@ -56,7 +56,7 @@ class Monitor:
             self._p = Bar(
                 TextColumn(f"[bold]{cfg.algo}[/] s{cfg.seed}"),
                 BarColumn(bar_width=16),
-                # wrapped, not cut: a narrow terminal still shows the gate and the ETA
+                # wrapped, not cut: a narrow terminal still shows the agent's parts and the ETA
                 TextColumn("{task.fields[info]}", table_column=Column(overflow="fold")),
                 transient=False,
             )

@@ -34,7 +34,8 @@ CKPT = CHECKPOINTS / "latest.pkl"
 #: this one, and the generalisation evaluation needs it.
 FIRST_PASS = CHECKPOINTS / "first-pass.pkl"
 TRACES = Path("traces")
-#: The trace of the run's best (ungated) evaluation so far, kept when the run traces episodes.
+#: The trace of the run's best evaluation so far (``"policy"`` mode), kept when the run traces
+#: episodes.
 BEST_EVAL_TRACE = TRACES / "eval-best.npz"
 
 
@@ -63,10 +64,10 @@ class Progress:
     last_eval: dict[str, Any] | None = None
     # Training episodes before the first evaluation that counted toward stop_after_evals.
     first_pass_episode: int | None = None
-    # The agent's totals over the run's logged episodes (its layer's ``tally``: the survival
-    # gate's firings), for the summary and the status lines.
+    # The agent's totals over the run's logged episodes (its layer's ``tally``), for the summary
+    # and the status lines.
     totals: dict[str, float] = dataclasses.field(default_factory=dict)
-    # The best ungated evaluation return so far (its trace is BEST_EVAL_TRACE).
+    # The best evaluation return so far, in "policy" mode (its trace is BEST_EVAL_TRACE).
     best_eval: float | None = None
     # Training episode since which the evaluations repeat one trajectory after exploration
     # ended (sorl.diagnostics.frozen_since), or None.
@@ -83,19 +84,14 @@ class Progress:
     episode_lines: int = -1
 
 
-#: Progress fields of checkpoints written before the agent kept its own totals (2026-12-24),
-#: now keys of ``Progress.totals``.
-_OLD_TOTALS = ("gate_total", "gate_episodes", "danger_sum", "danger_episodes")
-
-
 def progress_from(saved: dict[str, Any]) -> Progress:
-    """A checkpoint's :class:`Progress`, from today's format or an older one."""
-    saved = dict(saved)
-    old = {k: saved.pop(k) for k in _OLD_TOTALS if k in saved}
-    prog = Progress(**saved)
-    if old and not prog.totals:
-        # a base agent's were all 0: its layer never counted them
-        prog.totals = {k: v for k, v in old.items() if v} if any(old.values()) else {}
+    """A checkpoint's :class:`Progress`, from today's format or an older one: checkpoints
+    written before the agent kept its own totals (2026-12-24) held them as fields of their own,
+    which become keys of ``totals`` (nonzero ones: a base agent's were all 0)."""
+    known = {f.name for f in dataclasses.fields(Progress)}
+    prog = Progress(**{k: v for k, v in saved.items() if k in known})
+    if "totals" not in saved:
+        prog.totals = {k: v for k, v in saved.items() if k not in known and v}
     return prog
 
 
@@ -107,8 +103,8 @@ def last_eval_from_log(path: Path) -> dict[str, Any] | None:
     r = rows[-1]
     out = {"return": r.get("eval_return"), "length": r.get("eval_length"),
            "survived": r.get("eval_survived")}
-    # another evaluation mode's return (an SO agent's eval_return_gated); such old logs do not
-    # say which of their counts belongs to which mode, so the counts are not carried
+    # another evaluation mode's return (eval_return_<mode>); such old logs do not say which of
+    # their counts belongs to which mode, so the counts are not carried
     for k, v in r.items():
         if k.startswith("eval_return_") and k != "eval_return_at":
             out[k.removeprefix("eval_")] = v

@@ -14,8 +14,8 @@ from sorl.training import records
 
 
 class Trace:
-    """Per-step record of one episode: reward, the agent's per-step facts (``columns``: the
-    survival layer's danger and gate), and where the env reports them
+    """Per-step record of one episode: reward, the agent's per-step facts (``columns``), and
+    where the env reports them
     (TORCS's sensors), position, distance from the start line (``dist``) and raced
     (``raced``), speed (km/h), gear, damage and track position; the executed and the proposed
     action in the env's units (``action``, ``proposed``; for 3-d actions also by name:
@@ -58,7 +58,8 @@ class Trace:
 
 class Traces:
     """The loop's traces: every ``trace_every``-th training episode, and the first episode of
-    the best (ungated) evaluation so far; none without a run directory or ``trace_every``."""
+    the best evaluation so far (``"policy"`` mode); none without a run directory or
+    ``trace_every``."""
 
     def __init__(self, every: int, run_dir: Path | None):
         self.every, self.dir = (every, run_dir) if run_dir is not None else (0, None)
