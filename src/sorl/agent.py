@@ -19,7 +19,7 @@ import numpy as np
 from sorl import seeds
 from sorl.config import TrainConfig, validate
 from sorl.errors import CheckpointError, ConfigError, EnvError
-from sorl.layer import Act, make_layer
+from sorl.layer import Act, Layer
 from sorl.noise import Lineage
 from sorl.replay import ReplayBuffer
 from sorl.step import NO_LAYER, Carry, Inputs, StepOut, make_step
@@ -46,6 +46,19 @@ def _as_obs(obs: np.ndarray) -> np.ndarray:
     """``obs`` as float32, the same object when it already is."""
     return obs if isinstance(obs, np.ndarray) and obs.dtype == np.float32 else np.asarray(
         obs, np.float32)
+
+
+def make_layer(cfg: TrainConfig, obs_dim: int, act_dim: int, low: np.ndarray,
+               high: np.ndarray, label: Any = None, avoid: Any = None) -> Layer:  # fmt: skip
+    """The layer ``cfg.algo`` names: the survival layer for ``so-`` algorithms, else none.
+    ``label``/``avoid``: a user's f_d(i, n) / f(a) in place of the configured one."""
+    if cfg.survival_enabled:
+        from sorl.survival.layer import SurvivalLayer  # only SO agents import the layer
+
+        return SurvivalLayer(cfg, obs_dim, act_dim, low, high, label, avoid)
+    if label is not None or avoid is not None:
+        raise ConfigError(f"label/avoid apply to the survival layer; use so-{cfg.algo}")
+    return Layer()
 
 
 class Prepared(NamedTuple):

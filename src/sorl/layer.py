@@ -12,15 +12,11 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from types import MappingProxyType
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
-from sorl.step import NO_LAYER, LayerCore, StepOut
-
-if TYPE_CHECKING:
-    from sorl.agent import Agent, EvalPolicy
-    from sorl.config import TrainConfig
+from sorl.step import NO_LAYER, Carry, LayerCore, Step, StepOut
 
 
 class Act(NamedTuple):
@@ -31,6 +27,25 @@ class Act(NamedTuple):
     proposed: np.ndarray  # the base policy's (noise included), in the box
     raw: np.ndarray  # the proposal before its clip to the box
     facts: Mapping[str, Any]  # the layer's per-step facts (the gate's: fired, danger)
+
+
+class Host(Protocol):
+    """What a layer may use of the agent that carries it (:class:`sorl.agent.Agent`)."""
+
+    carry: Carry
+    step: Step
+
+    def to_env(self, a: np.ndarray) -> np.ndarray: ...
+    def to_norm(self, a: np.ndarray) -> np.ndarray: ...
+
+
+class Policy(Protocol):
+    """A policy as an evaluation runs it (:class:`sorl.agent.EvalPolicy`)."""
+
+    def reset(self) -> None: ...
+    def act(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]: ...
+    def reward(self, r: float) -> None: ...
+    def stats(self) -> dict[str, float]: ...
 
 
 class Layer:
@@ -113,7 +128,7 @@ class Layer:
         """What an evaluation's record adds from the training episodes since the last one."""
         return {}
 
-    def eval_policy(self, agent: Agent, mode: str) -> EvalPolicy:
+    def eval_policy(self, agent: Host, mode: str) -> Policy:
         raise KeyError(mode)
 
     # -- persistence ---------------------------------------------------------------------------
@@ -123,18 +138,3 @@ class Layer:
     def load_state_dict(self, d: Mapping[str, Any], like: Any) -> tuple[Any, Any]:
         """(device state, key) restored from ``d``; ``like``: the state of the same shapes."""
         return None, None
-
-
-def make_layer(cfg: TrainConfig, obs_dim: int, act_dim: int, low: np.ndarray,
-               high: np.ndarray, label: Any = None, avoid: Any = None) -> Layer:  # fmt: skip
-    """The layer ``cfg.algo`` names: the survival layer for ``so-`` algorithms, else none.
-    ``label``/``avoid``: a user's f_d(i, n) / f(a) in place of the configured one."""
-    if cfg.survival_enabled:
-        from sorl.survival.layer import SurvivalLayer
-
-        return SurvivalLayer(cfg, obs_dim, act_dim, low, high, label, avoid)
-    if label is not None or avoid is not None:
-        from sorl.errors import ConfigError
-
-        raise ConfigError(f"label/avoid apply to the survival layer; use so-{cfg.algo}")
-    return Layer()

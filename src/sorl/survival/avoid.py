@@ -21,14 +21,11 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-
-if TYPE_CHECKING:  # sorl.config reads this registry for the choices of survival.avoid
-    from sorl.config import SurvivalConfig
 
 
 @dataclass(frozen=True)
@@ -40,7 +37,7 @@ class Context:
     candidate: np.ndarray  # the device's candidate (``device`` rules; else the proposal)
     low: np.ndarray  # the action box in the environment's units
     high: np.ndarray
-    cfg: SurvivalConfig
+    cfg: Any  # the SurvivalConfig (sorl.config reads this module: no import back)
 
 
 #: (predict(obs batch, action batch) -> D, obs, proposed action, key, cfg) -> candidate action
@@ -127,7 +124,7 @@ def brake(ctx: Context) -> np.ndarray:
 
 
 def _min_danger_device(predict: Any, obs: jax.Array, a: jax.Array, key: jax.Array,
-                       cfg: SurvivalConfig) -> jax.Array:  # fmt: skip
+                       cfg: Any) -> jax.Array:  # fmt: skip
     return min_danger(predict, obs, a, key, cfg.min_danger_candidates, cfg.min_danger_sigma)
 
 
@@ -136,7 +133,7 @@ def min_danger_rule(ctx: Context) -> np.ndarray:
     return np.asarray(ctx.candidate, np.float32)
 
 
-def get(sc: SurvivalConfig, user: Callable[[np.ndarray], np.ndarray] | None = None) -> Avoidance:
+def get(sc: Any, user: Callable[[np.ndarray], np.ndarray] | None = None) -> Avoidance:
     """The avoidance ``sc.avoid`` names, or a user's f(a) on normalised actions (clipped)."""
     if user is not None:
         return Avoidance(lambda ctx: np.clip(np.asarray(user(ctx.proposed), np.float32),

@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from types import MappingProxyType
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -25,16 +25,13 @@ import numpy as np
 from sorl import seeds
 from sorl.config import TrainConfig
 from sorl.errors import CheckpointError
-from sorl.layer import Act, Layer
+from sorl.layer import Act, Host, Layer
 from sorl.replay import DeviceRows, LabelledBuffer
 from sorl.step import StepOut
 from sorl.survival import avoid as avoidance
 from sorl.survival import danger, labels, scoring
 from sorl.survival.gate import Gate
 from sorl.survival.step import core, rated
-
-if TYPE_CHECKING:
-    from sorl.agent import Agent
 
 #: What an evaluation's record holds of D's score since the last one (``danger_`` + key).
 DANGER_EVAL_KEYS = ("episodes", "early_episodes", "auroc_k10", "auroc_k50", "auroc_k150",
@@ -53,7 +50,7 @@ def _head_tail(d: list[float]) -> tuple[float | None, float | None]:
 class GatedPolicy:
     """The deterministic policy through a survival gate of its own (an evaluation's)."""
 
-    def __init__(self, agent: Agent, layer: SurvivalLayer):
+    def __init__(self, agent: Host, layer: SurvivalLayer):
         self.agent, self.layer = agent, layer
 
     def reset(self) -> None:
@@ -138,7 +135,7 @@ class SurvivalLayer(Layer):
         executed, fired, d = self._through(out, obs, self.gate)
         return Act(executed, out.action, out.raw, {"fired": fired, "danger": d})
 
-    def gated_policy(self, agent: Agent, obs: np.ndarray,
+    def gated_policy(self, agent: Host, obs: np.ndarray,
                      gate: Gate) -> tuple[np.ndarray, bool, float]:  # fmt: skip
         """Deterministic action through ``gate``, in environment units (the caller passes each
         reward to ``gate.reward``)."""
@@ -147,7 +144,7 @@ class SurvivalLayer(Layer):
         executed, fired, d = self._through(StepOut.unpack(packed, self.act_dim), obs, gate)
         return agent.to_env(executed), fired, d
 
-    def gated_act(self, agent: Agent, obs: np.ndarray, gate: Any) -> np.ndarray:
+    def gated_act(self, agent: Host, obs: np.ndarray, gate: Any) -> np.ndarray:
         """``agent.act(obs, gate=...)``: ``True``, the layer's own ``act_gate``; or a gate."""
         if gate is True:
             if self.act_gate is None:
@@ -155,13 +152,13 @@ class SurvivalLayer(Layer):
             gate = self.act_gate
         return self.gated_policy(agent, obs, gate)[0]
 
-    def danger_of(self, agent: Agent, obs: np.ndarray, act: np.ndarray) -> np.ndarray:
+    def danger_of(self, agent: Host, obs: np.ndarray, act: np.ndarray) -> np.ndarray:
         """D(s, a) for batches of observations and environment-unit actions."""
         obs = np.atleast_2d(np.asarray(obs, np.float32))
         a = np.atleast_2d(agent.to_norm(act))
         return np.asarray(self.predict(agent.carry.layer.params, obs, a))
 
-    def eval_policy(self, agent: Agent, mode: str) -> Any:
+    def eval_policy(self, agent: Host, mode: str) -> Any:
         return GatedPolicy(agent, self)
 
     # -- learning ------------------------------------------------------------------------------

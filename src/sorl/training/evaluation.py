@@ -66,33 +66,13 @@ def evaluate(
             observer.reset(k, obs, info)
         policy.reset()
         t = Trace(agent.layer.step_columns) if trace and k == 0 else None
-        ret, n = 0.0, 0
-        partial: dict[int, float] = {}
-        while True:
-            obs = check_obs(obs, "during evaluation")
-            a, gi = policy.act(obs)
-            na = agent.to_norm(a)
-            sat += np.abs(na) >= SATURATED
-            top += na >= SATURATED
-            actions.append(a)
-            prev = obs
-            obs, r, term, trunc, info = env.step(a)
-            if observer is not None:
-                observer.step(prev, a, float(r), info, gi)
-            policy.reward(float(r))
-            if t is not None:
-                t.add(float(r), gi, info, a, a)
-            ret += float(r)
-            n += 1
-            if n in at:
-                partial[n] = ret
-            if term or trunc:
-                break
+        ep = _Episode(agent, policy, actions, sat, top, marks, t, observer)
+        ret, n, term, trunc, info = ep.run(env, obs)
         failed = bool(info.get("sim_failure"))
         for m in marks:
             # alive at step m: past it, or at it without having crashed on it
             alive_at[m].append(not failed and (n > m or (n == m and not term)))
-            at[m].append(partial.get(m, ret))
+            at[m].append(ep.partial.get(m, ret))
         rets.append(ret)
         lens.append(n)
         survived.append(bool(trunc and not term and not failed))
@@ -122,6 +102,42 @@ def evaluate(
     if tr is not None:
         out["trace"] = tr
     return out
+
+
+class _Episode:
+    """One evaluation episode of ``policy``; what :func:`evaluate` sums over its episodes
+    (``actions``, the saturation counts ``sat`` and ``top``) grows in place."""
+
+    def __init__(self, agent: Agent, policy: Any, actions: list[np.ndarray], sat: np.ndarray,
+                 top: np.ndarray, marks: tuple[int, ...], trace: Trace | None,
+                 observer: Any) -> None:  # fmt: skip
+        self.agent, self.policy, self.actions, self.sat, self.top = agent, policy, actions, sat, top
+        self.marks, self.trace, self.observer = marks, trace, observer
+        self.partial: dict[int, float] = {}  # the return at each of ``marks`` it reached
+
+    def run(self, env: gym.Env, obs: Any) -> tuple[float, int, bool, bool, dict[str, Any]]:
+        """(return, length, terminated, truncated, last info)."""
+        ret, n = 0.0, 0
+        while True:
+            obs = check_obs(obs, "during evaluation")
+            a, gi = self.policy.act(obs)
+            na = self.agent.to_norm(a)
+            self.sat += np.abs(na) >= SATURATED
+            self.top += na >= SATURATED
+            self.actions.append(a)
+            prev = obs
+            obs, r, term, trunc, info = env.step(a)
+            if self.observer is not None:
+                self.observer.step(prev, a, float(r), info, gi)
+            self.policy.reward(float(r))
+            if self.trace is not None:
+                self.trace.add(float(r), gi, info, a, a)
+            ret += float(r)
+            n += 1
+            if n in self.marks:
+                self.partial[n] = ret
+            if term or trunc:
+                return ret, n, bool(term), bool(trunc), info
 
 
 #: What :func:`evaluate` returns besides the policy's own counts.
