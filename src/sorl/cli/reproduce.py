@@ -4,15 +4,59 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from sorl import interrupt
 from sorl.cli.common import Parser, fail
 from sorl.errors import SorlError
 
+if TYPE_CHECKING:
+    from argparse import Namespace
+
+    from sorl.experiments.run.runner import GridResult
+
 
 def reproduce_main(argv: list[str]) -> int:
     """``sorl reproduce GRID|all|GRID.toml [--preset P] [--seeds N] [--results DIR]
     [--workers N] [--ray ADDRESS|auto|local]``; the grid names are the files of experiments/."""
+    p = _reproduce_parser()
+    ns = p.parse_args(argv)
+    if ns.workers is not None and ns.workers < 1:
+        p.error("--workers must be >= 1")
+    from sorl.experiments.run import budget as bud
+
+    try:
+        stop_at = _stop_at(ns)
+    except bud.BudgetError as e:
+        return fail("sorl reproduce", e)
+    from sorl.experiments.plan.grid import load_grids
+    from sorl.experiments.run.runner import run_grids
+
+    try:
+        grids = load_grids(ns.grid, ns.preset, ns.seeds)
+        # kill -INT stops a grid started in the background (cmd &) too: its workers are
+        # stopped by the driver, so a stop never leaves one training
+        interrupt.sigterm_as_interrupt(sigint_even_if_ignored=True)
+        res = run_grids(grids, Path(ns.results), ns.preset, **_run_options(ns, argv, stop_at))
+    except SorlError as e:
+        return fail("sorl reproduce", e)
+    except KeyboardInterrupt:
+        print(f"sorl reproduce: {interrupt.how()}; run the same command again to resume",
+              file=sys.stderr)
+        return interrupt.exit_status()
+    _print_summary(res, stop_at)
+    if not ns.no_report:
+        failed = _write_report(Path(ns.results))
+        if failed is not None:
+            return failed
+    if ns.commit or ns.commit_checkpoints:
+        _commit_results(Path(ns.results))
+    # 3: the budget left runs to do, none failed; 1 (failures) takes precedence
+    return 1 if res.failed else 3 if res.undone else 0
+
+
+def _reproduce_parser() -> Parser:
+    """``sorl reproduce``'s arguments; its help lists the named grids and their titles."""
     from sorl.experiments.plan.grid import grid_names, grid_titles, grids_in_all
 
     names, in_all = grid_names(), grids_in_all()
@@ -62,45 +106,51 @@ def reproduce_main(argv: list[str]) -> int:
                    help="with --time-budget/--until: while the grid has no complete run of its "
                         "own, predict from those of results directory DIR (another grid on "
                         "the same env) (repeatable)")
-    ns = p.parse_args(argv)
-    if ns.workers is not None and ns.workers < 1:
-        p.error("--workers must be >= 1")
+    return p
+
+
+def _stop_at(ns: Namespace) -> float:
+    """When the piece must end (Unix time), from ``--time-budget`` or ``--until``; 0.0: no
+    budget. Raises :class:`~sorl.experiments.run.budget.BudgetError` on a bad value."""
     import time
 
     from sorl.experiments.run import budget as bud
 
-    try:
-        stop_at = (time.time() + bud.parse_duration(ns.time_budget) if ns.time_budget
-                   else bud.parse_until(ns.until) if ns.until else 0.0)
-    except bud.BudgetError as e:
-        return fail("sorl reproduce", e)
-    from sorl.experiments.plan.grid import load_grids
-    from sorl.experiments.run.runner import command_line, run_grids
+    if ns.time_budget:
+        return time.time() + bud.parse_duration(ns.time_budget)
+    return bud.parse_until(ns.until) if ns.until else 0.0
 
-    try:
-        grids = load_grids(ns.grid, ns.preset, ns.seeds)
 
-        def rate() -> float:
-            from sorl.experiments.run.speed import matmul_rate
+def _run_options(ns: Namespace, argv: list[str], stop_at: float) -> dict[str, Any]:
+    """The keyword arguments of :func:`~sorl.experiments.run.runner.run_grids` that the
+    command line sets (``argv``, parsed: ``ns``; the piece's end: ``stop_at``)."""
+    from sorl.experiments.run import budget as bud
+    from sorl.experiments.run.runner import command_line
 
-            return matmul_rate()
+    def rate() -> float:
+        from sorl.experiments.run.speed import matmul_rate
 
-        # kill -INT stops a grid started in the background (cmd &) too: its workers are
-        # stopped by the driver, so a stop never leaves one training
-        interrupt.sigterm_as_interrupt(sigint_even_if_ignored=True)
-        res = run_grids(grids, Path(ns.results), ns.preset, workers=ns.workers,
-                        ray_address=ns.ray, command=command_line(["reproduce", *argv]),
-                        progress=not ns.no_progress, rate_fn=rate,
-                        commit=ns.commit or ns.commit_checkpoints, carry=ns.commit_checkpoints,
-                        reuse=tuple(Path(d) for d in ns.reuse), pin=not ns.no_pin,
-                        budget=bud.TimeBudget(stop_at=stop_at, rates_from=tuple(
-                            Path(d) for d in ns.rates_from)))
-    except SorlError as e:
-        return fail("sorl reproduce", e)
-    except KeyboardInterrupt:
-        print(f"sorl reproduce: {interrupt.how()}; run the same command again to resume",
-              file=sys.stderr)
-        return interrupt.exit_status()
+        return matmul_rate()
+
+    return {
+        "workers": ns.workers,
+        "ray_address": ns.ray,
+        "command": command_line(["reproduce", *argv]),
+        "progress": not ns.no_progress,
+        "rate_fn": rate,
+        "commit": ns.commit or ns.commit_checkpoints,
+        "carry": ns.commit_checkpoints,
+        "reuse": tuple(Path(d) for d in ns.reuse),
+        "pin": not ns.no_pin,
+        "budget": bud.TimeBudget(stop_at=stop_at,
+                                 rates_from=tuple(Path(d) for d in ns.rates_from)),
+    }
+
+
+def _print_summary(res: GridResult, stop_at: float) -> None:
+    """What the grids' runs came to, on stderr; with a time budget, what is left of them."""
+    from sorl.experiments.run import budget as bud
+
     print(f"sorl reproduce: {res.done} run(s) trained, {res.skipped} already complete, "
           f"{len(res.failed)} failed, {res.wall_s:.0f} s", file=sys.stderr)
     if stop_at:
@@ -111,22 +161,29 @@ def reproduce_main(argv: list[str]) -> int:
               + (f"; the rest needs up to {bud.clock(res.left_s)} at {res.workers} at a time "
                  "(pessimistic): run the same command again to go on" if res.undone else ""),
               file=sys.stderr)
-    if not ns.no_report:
-        from sorl.experiments.report.build import write_report
 
-        try:
-            path = write_report(Path(ns.results))
-        except SorlError as e:
-            return fail("sorl reproduce", e)
-        print(f"sorl reproduce: report in {path}", file=sys.stderr)
-    if ns.commit or ns.commit_checkpoints:
-        from sorl.experiments.run.commits import commit_paths, result_paths
 
-        err = commit_paths(result_paths(Path(ns.results)), f"results: {Path(ns.results).name}")
-        if err:
-            print(f"sorl reproduce: results not committed: {err}", file=sys.stderr)
-    # 3: the budget left runs to do, none failed; 1 (failures) takes precedence
-    return 1 if res.failed else 3 if res.undone else 0
+def _write_report(results: Path) -> int | None:
+    """The report of ``results`` (:func:`~sorl.experiments.report.build.write_report`), its
+    path on stderr; the exit status where it cannot be written, else None."""
+    from sorl.experiments.report.build import write_report
+
+    try:
+        path = write_report(results)
+    except SorlError as e:
+        return fail("sorl reproduce", e)
+    print(f"sorl reproduce: report in {path}", file=sys.stderr)
+    return None
+
+
+def _commit_results(results: Path) -> None:
+    """Git-commit the results directory's files to keep (the manifest, the report and its
+    figures, the runs' results); a failure is said on stderr, not fatal: they are on disk."""
+    from sorl.experiments.run.commits import commit_paths, result_paths
+
+    err = commit_paths(result_paths(results), f"results: {results.name}")
+    if err:
+        print(f"sorl reproduce: results not committed: {err}", file=sys.stderr)
 
 
 def report_main(argv: list[str]) -> int:

@@ -6,31 +6,43 @@ presets (``[preset.quick]``, ``[preset.paper]``) that override any of these. Wha
 lives in a recipe file that a grid ``include``s (``experiments/recipes/``), its own keys merged
 over the recipe's. Every field is checked strictly: an unknown field or a bad value is a
 :class:`GridError` naming the field. See ``docs/reproduce.md`` for the format.
+
+Here: the runs a grid plans and their identity (run ids, the plan hash), and the loading that
+puts a grid together; the named grids are :mod:`.catalogue`'s, the claims :mod:`.claims`' and
+the checks of the top-level fields :mod:`.fields`'.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import math
-import re
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from sorl.errors import ConfigError
-from sorl.experiments.plan.recipes import deep_merge, read_toml, with_includes
+from sorl.experiments.plan.catalogue import (
+    GRIDS_DIR,
+    grid_names,
+    grid_path,
+    grid_titles,
+    grids_in_all,
+)
+from sorl.experiments.plan.claims import Claim, grid_pairing, parse_claim
+from sorl.experiments.plan.fields import (
+    TRACKS,
+    apply_preset,
+    code_pin,
+    generalise_tracks,
+    grid_counts,
+    grid_settings,
+    grid_targets,
+    targets_at,
+)
+from sorl.experiments.plan.recipes import read_toml, with_includes
 from sorl.experiments.plan.schema import (
-    CLAIM_KEYS,
-    CLAIM_KINDS,
-    CORRECTIONS,
     OWNED,
-    PAIRED_ENDPOINTS,
-    PAIRINGS,
-    PRESET_KEYS,
-    RULED,
     TOP,
     VARIANT_KEYS,
     GridError,
@@ -38,45 +50,24 @@ from sorl.experiments.plan.schema import (
     check_type,
 )
 
-#: Where the named grids live: the source tree's ``experiments/`` (an editable install).
-GRIDS_DIR = Path(__file__).resolve().parents[4] / "experiments"
-
-
-def _grids_dir() -> Path:
-    """``./experiments`` when it holds grid files (a checkout), else the source tree's."""
-    here = Path.cwd() / "experiments"
-    return here if any(here.glob("*.toml")) else GRIDS_DIR
-
-
-def grid_names() -> list[str]:
-    """The named grids: the grid files of ``experiments/`` (recipes, in ``recipes/``, are not)."""
-    return sorted(p.stem for p in _grids_dir().glob("*.toml"))
-
-
-def grids_in_all() -> list[str]:
-    """What ``sorl reproduce all`` runs: the named grids whose file says ``in_all = true`` (the
-    paper's figures), in name order."""
-    out = []
-    for n in grid_names():
-        try:
-            raw = tomllib.loads((_grids_dir() / f"{n}.toml").read_text())
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError, OSError):
-            continue  # load_grid names the problem when the grid itself is asked for
-        if raw.get("in_all") is True:
-            out.append(n)
-    return out
-
-
-def grid_titles() -> dict[str, str]:
-    """Each named grid's title (its file's ``title``), for ``sorl reproduce --help``."""
-    out = {}
-    for n in grid_names():
-        try:
-            raw = tomllib.loads((_grids_dir() / f"{n}.toml").read_text())
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError, OSError):
-            raw = {}
-        out[n] = str(raw.get("title", n))
-    return out
+# The grid's public names, those of the modules split out of this one (catalogue, claims,
+# fields) included: they are imported from here.
+__all__ = [
+    "GRIDS_DIR",
+    "TRACKS",
+    "Claim",
+    "Grid",
+    "GridError",
+    "RunSpec",
+    "Variant",
+    "grid_names",
+    "grid_path",
+    "grid_titles",
+    "grids_in_all",
+    "load_grid",
+    "load_grids",
+    "run_id",
+]
 
 # Bookkeeping settings added after results were committed: left out of the run ids and the plan
 # hash, so those results stay valid (a new setting would otherwise change every hash).
@@ -89,11 +80,6 @@ _ADDED_SETTINGS = (
     ("survival", "gate_reward", "raw"),
     ("survival", "gate_reward_scale", 300.0),
 )
-
-
-#: The protocol's unseen tracks (docs/results/confirm/PROTOCOL.md): road tracks none of the
-#: grids trains on; a TORCS grid's default ``generalise``.
-TRACKS = ("road/alpine-1", "road/e-track-2", "road/e-track-3", "road/spring", "road/wheel-2")
 
 
 @dataclass(frozen=True)
@@ -112,37 +98,6 @@ class Variant:
             return None
         sv = self.settings.get("survival", {})
         return str(self.settings.get("label", sv.get("label", "gaussian")))
-
-
-@dataclass(frozen=True)
-class Claim:
-    """A claim of the paper and the comparison that tests it."""
-
-    id: int
-    text: str
-    kind: str  # "faster": every (so, base) pair; "insensitive": variants vs each other
-    pairs: tuple[tuple[str, str], ...] = ()
-    variants: tuple[str, ...] = ()
-    baseline: str = ""
-    # "survival" and "paired": the verdict rule, fixed in the grid file (docs/metrics.md)
-    alpha: float = 0.05
-    correction: str = "holm"
-    # "paired": what each (arm, baseline) pair is tested on, and the distance an evaluation
-    # must race for the "escape" endpoint (m)
-    endpoints: tuple[str, ...] = ()
-    escape_m: float | None = None
-
-    def plan(self) -> dict[str, Any]:
-        """What the plan hash sees: the rule fields only where they mean something, so that
-        grids written before them keep their hash."""
-        d = dataclasses.asdict(self)
-        if self.kind not in RULED:
-            d.pop("alpha")
-            d.pop("correction")
-        if self.kind != "paired":
-            d.pop("endpoints")
-            d.pop("escape_m")
-        return d
 
 
 @dataclass(frozen=True)
@@ -330,22 +285,6 @@ def _run_config(g: Grid, v: Variant, seed: int) -> dict[str, Any]:
 
 
 # -- loading ---------------------------------------------------------------------------------
-def grid_path(name: str) -> Path:
-    """``fig5`` → ``experiments/fig5.toml``; a path to a ``.toml`` file is taken as is."""
-    if name.endswith(".toml") or "/" in name:
-        p = Path(name)
-        if not p.exists():
-            raise GridError(f"grid file {p} not found; check the path")
-        return p
-    d = _grids_dir()
-    p = d / f"{name}.toml"
-    if not p.exists():
-        known = sorted(q.stem for q in d.glob("*.toml"))
-        raise GridError(f"unknown grid {name!r}; choose one of {', '.join(known)}, all, or a "
-                        "path to a grid .toml file")
-    return p
-
-
 def load_grid(name: str, preset: str = "paper", seeds: int | None = None) -> Grid:
     """Read and validate grid ``name`` (or a path) with ``preset`` applied; ``seeds`` overrides.
 
@@ -353,53 +292,65 @@ def load_grid(name: str, preset: str = "paper", seeds: int | None = None) -> Gri
     """
     path = grid_path(name)
     raw_bytes = path.read_bytes()
+    where = path.name
+    raw, includes = _read_grid_file(path, raw_bytes)
+    data = apply_preset(where, raw, preset)
+    # each step raises on its field; this order decides which of several problems in one
+    # file is the one reported
+    counts = grid_counts(where, preset, data, seeds)
+    settings = grid_settings(where, data)
+    target = grid_targets(where, data)
+    variants = _grid_variants(where, data, target)
+    names = {v.name for v in variants}
+    claims = [parse_claim(where, i, c, names) for i, c in enumerate(data.get("claim", []))]
+    pairing = grid_pairing(where, data, claims)
+    target_at = targets_at(where, data, target)
+    code = code_pin(where, preset, data)
+    g = Grid(
+        generalise=generalise_tracks(where, data),
+        name=str(data["name"]),
+        title=str(data.get("title", data["name"])),
+        path=path,
+        preset=preset,
+        env=str(data["env"]),
+        env_kwargs=dict(data.get("env_kwargs", {})),
+        seeds=counts["seeds"],
+        episodes=counts["episodes"],
+        eval_every=counts["eval_every"],
+        eval_episodes=counts["eval_episodes"],
+        confirm_evals=counts["confirm_evals"],
+        trace_every=counts["trace_every"],
+        checkpoint_every=counts["checkpoint_every"],
+        target={k: float(v) for k, v in target.items()},
+        settings=settings,
+        variants=variants,
+        claims=claims,
+        file_sha256=hashlib.sha256(raw_bytes).hexdigest(),
+        includes=includes,
+        first_seed=counts["first_seed"],
+        pairing=pairing,
+        code=code,
+        target_at=target_at,
+    )
+    g.runs()  # builds every config: a bad setting fails here, naming the variant
+    return g
+
+
+def _read_grid_file(path: Path, raw_bytes: bytes
+                    ) -> tuple[dict[str, Any], list[tuple[Path, str]]]:
+    """The grid file's fields (``raw_bytes``, read from ``path``), each checked against the
+    schema, with the recipes it includes merged beneath them; and those recipes."""
     raw = read_toml(path, raw_bytes, "grid file")
     where = path.name
     check_keys(where, raw, set(TOP))
     for k, v in raw.items():
         check_type(where, k, v, TOP[k])
-    raw, includes = with_includes(path, raw, (path,))
-    presets = raw.get("preset", {})
-    for pname, pdata in presets.items():
-        check_type(where, f"preset.{pname}", pdata, dict)
-        check_keys(f"{where}: [preset.{pname}]", pdata, PRESET_KEYS)
-        for k, v in pdata.items():
-            check_type(f"{where}: [preset.{pname}]", k, v, TOP[k])
-    if preset not in presets:
-        raise GridError(f"{where}: unknown preset {preset!r}; this grid has "
-                        f"{', '.join(presets) or 'none'}")
-    data = deep_merge({k: v for k, v in raw.items() if k != "preset"}, presets[preset])
-    for req in ("name", "env", "variant", "target"):
-        if req not in data:
-            raise GridError(f"{where}: missing field {req!r}")
-    ints = {
-        "seeds": (data.get("seeds", 5), 1),
-        "first_seed": (data.get("first_seed", 0), 0),
-        "episodes": (data.get("episodes", 0), 1),
-        "eval_every": (data.get("eval_every", 10), 1),
-        "eval_episodes": (data.get("eval_episodes", 1), 1),
-        "confirm_evals": (data.get("confirm_evals", 3), 0),
-        "trace_every": (data.get("trace_every", 0), 0),
-        "checkpoint_every": (data.get("checkpoint_every", 10), 1),
-    }
-    for k, (v, lo) in ints.items():
-        if v < lo:
-            raise GridError(f"{where} (preset {preset}): {k} must be >= {lo}, got {v}")
-    if seeds is not None:
-        if seeds < 1:
-            raise GridError(f"--seeds must be >= 1, got {seeds}")
-        ints["seeds"] = (seeds, 1)
-    settings = data.get("settings", {})
-    owned = sorted(set(settings) & OWNED)
-    if owned:
-        raise GridError(f"{where}: settings.{owned[0]} is set by the grid itself; use the "
-                        "top-level field (or remove it)")
-    target = data["target"]
-    if not isinstance(target, dict):
-        target = {"default": target}
-    for k, v in target.items():
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise GridError(f"{where}: target.{k} must be a finite number, got {v!r}")
+    return with_includes(path, raw, (path,))
+
+
+def _grid_variants(where: str, data: dict[str, Any], target: dict[str, Any]) -> list[Variant]:
+    """The grid's ``[[variant]]``s: at least one, their names distinct, each trained on a
+    reward that ``target`` has an R* for."""
     variants = [_variant(where, i, v) for i, v in enumerate(data["variant"])]
     if not variants:
         raise GridError(f"{where}: no [[variant]]")
@@ -412,85 +363,7 @@ def load_grid(name: str, preset: str = "paper", seeds: int | None = None) -> Gri
         if key not in target:
             raise GridError(f"{where}: variant {v.name!r} trains on {key!r} but target has no "
                             f"{key!r} entry (R* per reward)")
-    claims = [_claim(where, i, c, set(names)) for i, c in enumerate(data.get("claim", []))]
-    pairing = data.get("pairing")
-    if pairing is not None and pairing not in PAIRINGS:
-        raise GridError(f"{where}: pairing must be one of {', '.join(PAIRINGS)}, got "
-                        f"{pairing!r}")
-    for c in claims:
-        if c.kind == "paired" and pairing != "seed":
-            raise GridError(f"{where}: claim {c.id} is 'paired' but the grid pairs no runs; add "
-                            "pairing = \"seed\" at the top of the file (arms of one seed share "
-                            "their random streams)")
-    target_at = _targets_at(where, data, target)
-    code = str(data.get("code", ""))
-    if code and not re.fullmatch(r"[0-9a-f]{7,40}", code):
-        raise GridError(f"{where} (preset {preset}): code must be a git commit (7-40 hex "
-                        f"digits) or \"\" for any, got {code!r}")
-    g = Grid(
-        generalise=_generalise_tracks(where, data),
-        name=str(data["name"]),
-        title=str(data.get("title", data["name"])),
-        path=path,
-        preset=preset,
-        env=str(data["env"]),
-        env_kwargs=dict(data.get("env_kwargs", {})),
-        seeds=ints["seeds"][0],
-        episodes=ints["episodes"][0],
-        eval_every=ints["eval_every"][0],
-        eval_episodes=ints["eval_episodes"][0],
-        confirm_evals=ints["confirm_evals"][0],
-        trace_every=ints["trace_every"][0],
-        checkpoint_every=ints["checkpoint_every"][0],
-        target={k: float(v) for k, v in target.items()},
-        settings=settings,
-        variants=variants,
-        claims=claims,
-        file_sha256=hashlib.sha256(raw_bytes).hexdigest(),
-        includes=includes,
-        first_seed=ints["first_seed"][0],
-        pairing=pairing,
-        code=code,
-        target_at=target_at,
-    )
-    g.runs()  # builds every config: a bad setting fails here, naming the variant
-    return g
-
-
-def _targets_at(where: str, data: dict[str, Any], target: dict[str, Any]
-                ) -> dict[str, dict[int, float]]:
-    """``target_at``, checked: per reward of ``target``, R* at steps the evaluations record
-    (``settings.eval_marks``)."""
-    marks = set(data.get("settings", {}).get("eval_marks", []))
-    out: dict[str, dict[int, float]] = {}
-    for reward, at in data.get("target_at", {}).items():
-        if reward not in target:
-            raise GridError(f"{where}: target_at.{reward}: target has no {reward!r} entry")
-        if not isinstance(at, dict):
-            raise GridError(f"{where}: target_at.{reward} must be a table of step = R*, got "
-                            f"{at!r}")
-        out[reward] = {}
-        for k, v in at.items():
-            if not str(k).isdigit() or int(k) not in marks:
-                raise GridError(f"{where}: target_at.{reward}.{k}: evaluations record no return "
-                                f"at step {k}; add it to settings.eval_marks")
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise GridError(f"{where}: target_at.{reward}.{k} must be a finite number, got "
-                                f"{v!r}")
-            out[reward][int(k)] = float(v)
-    return out
-
-
-def _generalise_tracks(where: str, data: dict[str, Any]) -> tuple[str, ...]:
-    """The grid's ``generalise`` tracks: by default, on TORCS, the protocol's five road tracks
-    (docs/results/confirm/PROTOCOL.md); ``generalise = []`` turns it off."""
-    tracks = data.get("generalise")
-    if tracks is None:
-        return TRACKS if "Torcs" in str(data.get("env", "")) else ()
-    if not all(isinstance(t, str) for t in tracks):
-        raise GridError(f"{where}: generalise must be a list of track names such as "
-                        "\"road/spring\"")
-    return tuple(tracks)
+    return variants
 
 
 def _variant(where: str, i: int, v: Any) -> Variant:
@@ -519,74 +392,6 @@ def _variant(where: str, i: int, v: Any) -> Variant:
     if reward is not None:
         check_type(w, "reward", reward, str)
     return Variant(str(v["name"]), str(v["algo"]), reward, settings)
-
-
-def _claim(where: str, i: int, c: Any, names: set[str]) -> Claim:
-    w = f"{where}: claim[{i}]"
-    if not isinstance(c, dict):
-        raise GridError(f"{w} must be a table ([[claim]])")
-    check_keys(w, c, CLAIM_KEYS)
-    for req in ("id", "text", "kind"):
-        if req not in c:
-            raise GridError(f"{w}: missing field {req!r}")
-    if c["kind"] not in CLAIM_KINDS:
-        raise GridError(f"{w}: kind must be one of {', '.join(CLAIM_KINDS)}, got {c['kind']!r}")
-    pairs = tuple(tuple(p) for p in c.get("pairs", []))
-    variants = tuple(c.get("variants", []))
-    baseline = str(c.get("baseline", ""))
-    used = [x for p in pairs for x in p] + list(variants) + ([baseline] if baseline else [])
-    for p in pairs:
-        if len(p) != 2:
-            raise GridError(f"{w}: pairs must be [improved, baseline] pairs, got {list(p)}")
-    for n in used:
-        if n not in names:
-            raise GridError(f"{w}: unknown variant {n!r}")
-    if c["kind"] == "faster" and not pairs:
-        raise GridError(f"{w}: a 'faster' claim needs pairs = [[improved, baseline], ...]")
-    if c["kind"] == "insensitive" and (len(variants) < 2 or not baseline):
-        raise GridError(f"{w}: an 'insensitive' claim needs variants (>= 2) and a baseline")
-    if c["kind"] in RULED and not pairs:
-        raise GridError(f"{w}: a {c['kind']!r} claim needs pairs = [[arm, baseline], ...]")
-    if c["kind"] not in RULED and ("alpha" in c or "correction" in c):
-        raise GridError(f"{w}: alpha and correction belong to a 'survival' claim or a "
-                        "'paired' one; remove them")
-    endpoints, escape_m = _paired_fields(w, c)
-    alpha = c.get("alpha", 0.05)
-    if isinstance(alpha, bool) or not isinstance(alpha, (int, float)) or not 0 < alpha < 1:
-        raise GridError(f"{w}: alpha must be a number between 0 and 1, got {alpha!r}")
-    correction = c.get("correction", "holm")
-    if correction not in CORRECTIONS:
-        raise GridError(f"{w}: correction must be one of {', '.join(CORRECTIONS)}, got "
-                        f"{correction!r}")
-    return Claim(int(c["id"]), str(c["text"]), str(c["kind"]), pairs, variants, baseline,  # type: ignore[arg-type]
-                 float(alpha), str(correction), endpoints, escape_m)
-
-
-def _paired_fields(w: str, c: dict[str, Any]) -> tuple[tuple[str, ...], float | None]:
-    """A claim's ``endpoints`` and ``escape_m``: given for a ``paired`` claim only, the
-    endpoints a non-empty list from :data:`PAIRED_ENDPOINTS`, ``escape_m`` (m) a positive
-    number exactly when "escape" is one of them."""
-    if c["kind"] != "paired":
-        if "endpoints" in c or "escape_m" in c:
-            raise GridError(f"{w}: endpoints and escape_m belong to a 'paired' claim; remove "
-                            "them")
-        return (), None
-    eps = c.get("endpoints")
-    if (not isinstance(eps, list) or not eps or any(e not in PAIRED_ENDPOINTS for e in eps)
-            or len(set(eps)) != len(eps)):
-        raise GridError(f"{w}: a 'paired' claim needs endpoints, a list of distinct names from "
-                        f"{', '.join(PAIRED_ENDPOINTS)}, got {eps!r}")
-    esc = c.get("escape_m")
-    if "escape" in eps:
-        if (isinstance(esc, bool) or not isinstance(esc, (int, float)) or not math.isfinite(esc)
-                or esc <= 0):
-            raise GridError(f"{w}: the 'escape' endpoint needs escape_m, the distance (m) an "
-                            f"evaluation must race, a number > 0; got {esc!r}")
-        return tuple(eps), float(esc)
-    if esc is not None:
-        raise GridError(f"{w}: escape_m belongs to the 'escape' endpoint; add it to endpoints "
-                        "or remove escape_m")
-    return tuple(eps), None
 
 
 def load_grids(which: str, preset: str, seeds: int | None = None) -> list[Grid]:
