@@ -130,16 +130,20 @@ def test_traces_hold_actions_speed_and_the_gate(tmp_path: Path, algo: str) -> No
     for p in paths:
         t = np.load(p)
         n = len(t["reward"])
+        # the agent's own columns (the survival layer's danger and gate) beside the env's
+        own = ("danger", "fired") if algo == "so-ddpg" else ()
         for k in ("steer", "throttle", "brake", "p_steer", "p_throttle", "p_brake", "speed",
-                  "gear", "damage", "dist", "raced", "track_pos", "danger", "fired"):
+                  "gear", "damage", "dist", "raced", "track_pos", *own):
             assert t[k].shape == (n,), k
         assert t["action"].shape == t["proposed"].shape == (n, 3)
         assert np.all((t["throttle"] >= 0) & (t["throttle"] <= 1) & (np.abs(t["steer"]) <= 1))
         assert np.all(np.diff(t["raced"]) >= 0) and np.all(t["speed"] >= 0)
-        fired = t["fired"] > 0
         if algo == "ddpg":
-            assert not fired.any() and np.array_equal(t["action"], t["proposed"])
-        elif fired.any():
+            assert "danger" not in t and "fired" not in t
+            assert np.array_equal(t["action"], t["proposed"])
+            continue
+        fired = t["fired"] > 0
+        if fired.any():
             any_fired = True
             # the literal f: the executed action is the proposal's steer reversed, no pedals
             assert np.allclose(t["steer"][fired], -t["p_steer"][fired], atol=1e-6)

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from sorl.algorithms import ALGORITHMS
 from sorl.errors import ConfigError
 from sorl.experiments.plan.catalogue import (
     GRIDS_DIR,
@@ -214,7 +215,7 @@ def _identity(cfg: dict[str, Any]) -> dict[str, Any]:
         for k, v in cfg.items()
         if k not in ("run_dir", "progress", "tensorboard", *_ADDED_BOOKKEEPING)
     }
-    for section in ("ddpg", "td3", "sac"):
+    for section in ALGORITHMS:
         if section != base:
             out.pop(section, None)
     out = _without_added(out)

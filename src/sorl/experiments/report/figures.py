@@ -175,10 +175,12 @@ def fig_track_map(variants: dict[str, dict[str, VariantData]], track: str | None
                 ax.plot(edge[:, 0], edge[:, 1], color="0.55", lw=0.7)
             ax.plot(outline.centre[:, 0], outline.centre[:, 1], color="0.8", lw=0.5, ls="--")
             ax.plot(*outline.centre[0], marker="s", color="k", ms=4)
-        d = np.where(np.isfinite(t["danger"]), t["danger"], np.nan)
+        # a base agent's traces have no danger and gate columns (since 2026-12-24)
+        danger = t.get("danger", np.full(len(t["x"]), np.nan))
+        d = np.where(np.isfinite(danger), danger, np.nan)
         sc = ax.scatter(t["x"], t["y"], c=d, cmap="viridis", vmin=0.0, vmax=1.0, s=4,
                         zorder=3)
-        fired = t["fired"] > 0.5
+        fired = t.get("fired", np.zeros(len(t["x"]))) > 0.5
         if fired.any():
             ax.scatter(t["x"][fired], t["y"][fired], marker="x", color="r", s=18, lw=0.8,
                        zorder=4, label=f"gate fired ({int(fired.sum())} steps)")
