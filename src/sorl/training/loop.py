@@ -43,23 +43,10 @@ def run(
     """
     cfg = agent.cfg
     rd = Path(run_dir)
-    rd.mkdir(parents=True, exist_ok=True)
     episodes_log, evals_log = JsonLines(rd / records.EPISODES), JsonLines(rd / records.EVALS)
     # killed before its first checkpoint: nothing to continue from, start it again
     resume = resume and (rd / records.CKPT).exists()
-    prog = _restore(agent, rd, episodes_log, evals_log) if resume else Progress(episode_lines=0)
-    if not resume:
-        episodes_log.truncate(0)
-        evals_log.truncate(0)
-    if prog.first_pass_episode is None:
-        # one left by an attempt killed before its next checkpoint, or a run started again:
-        # the file exists only for the first pass the progress records
-        (rd / records.FIRST_PASS).unlink(missing_ok=True)
-    # A deadline belongs to this session, not to the run: an interrupted and resumed run keeps
-    # the config.toml of one never stopped.
-    checkpoint.write_bytes_atomic(
-        rd / records.CONFIG, dump_toml(dataclasses.replace(cfg, stop_at_unix=0.0)).encode()
-    )
+    prog = _start(agent, rd, resume, episodes_log, evals_log)
     scalars = Scalars(rd / records.TENSORBOARD if cfg.tensorboard else None,
                       purge_step=prog.step if resume else None)  # fmt: skip
     monitor = Monitor(agent, prog, rd, resume)
@@ -118,6 +105,27 @@ def run(
         raise
     _close(prog, t0, ckpts, logs)
     return _summary(agent, prog, rd)
+
+
+def _start(agent: Agent, rd: Path, resume: bool, episodes_log: JsonLines,
+           evals_log: JsonLines) -> Progress:  # fmt: skip
+    """The run directory made ready: the checkpoint restored and the logs cut back to it
+    (``resume``) or emptied, the run's config written; the progress to go on from."""
+    rd.mkdir(parents=True, exist_ok=True)
+    prog = _restore(agent, rd, episodes_log, evals_log) if resume else Progress(episode_lines=0)
+    if not resume:
+        episodes_log.truncate(0)
+        evals_log.truncate(0)
+    if prog.first_pass_episode is None:
+        # one left by an attempt killed before its next checkpoint, or a run started again:
+        # the file exists only for the first pass the progress records
+        (rd / records.FIRST_PASS).unlink(missing_ok=True)
+    # A deadline belongs to this session, not to the run: an interrupted and resumed run keeps
+    # the config.toml of one never stopped.
+    checkpoint.write_bytes_atomic(
+        rd / records.CONFIG, dump_toml(dataclasses.replace(agent.cfg, stop_at_unix=0.0)).encode()
+    )
+    return prog
 
 
 def _restore(agent: Agent, rd: Path, episodes_log: JsonLines, evals_log: JsonLines) -> Progress:
