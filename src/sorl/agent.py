@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sorl import seeds
+from sorl.algorithms import Algorithm
 from sorl.config import TrainConfig, validate
 from sorl.errors import CheckpointError, ConfigError, EnvError
 from sorl.layer import Act, Layer
@@ -48,14 +49,15 @@ def _as_obs(obs: np.ndarray) -> np.ndarray:
         obs, np.float32)
 
 
-def make_layer(cfg: TrainConfig, obs_dim: int, act_dim: int, low: np.ndarray,
+def make_layer(cfg: TrainConfig, algo: Algorithm, obs_dim: int, act_dim: int, low: np.ndarray,
                high: np.ndarray, label: Any = None, avoid: Any = None) -> Layer:  # fmt: skip
-    """The layer ``cfg.algo`` names: the survival layer for ``so-`` algorithms, else none.
-    ``label``/``avoid``: a user's f_d(i, n) / f(a) in place of the configured one."""
+    """The layer ``cfg.algo`` names on base algorithm ``algo``: the survival layer for ``so-``
+    algorithms, else none. ``label``/``avoid``: a user's f_d(i, n) / f(a) in place of the
+    configured one."""
     if cfg.survival_enabled:
         from sorl.survival.layer import SurvivalLayer  # only SO agents import the layer
 
-        return SurvivalLayer(cfg, obs_dim, act_dim, low, high, label, avoid)
+        return SurvivalLayer(cfg, algo, obs_dim, act_dim, low, high, label, avoid)
     if label is not None or avoid is not None:
         raise ConfigError(f"label/avoid apply to the survival layer; use so-{cfg.algo}")
     return Layer()
@@ -109,7 +111,8 @@ class Agent:
         self.high = np.asarray(act_space.high, np.float32)
         ac = cfg.algo_config
         self.algo = ac.build(self.obs_dim, self.act_dim)
-        self.layer = make_layer(cfg, self.obs_dim, self.act_dim, self.low, self.high, label, avoid)
+        self.layer = make_layer(cfg, self.algo, self.obs_dim, self.act_dim, self.low, self.high,
+                                label, avoid)  # fmt: skip
         key, k_init = jax.random.split(seeds.key(cfg.seed, seeds.BASE))
         lstate, self._lkey = self.layer.init(cfg.seed)
         draws = self.layer.core.draws
@@ -242,7 +245,7 @@ class Agent:
             act = Act(a, a, a, {})
         self.replay.add(obs, self._stored_action(act), reward, next_obs, terminated)
         self.steps += 1
-        self.layer.observe(obs, act, reward)
+        self.layer.observe(obs, act, reward, next_obs, terminated)
 
     def _stored_action(self, act: Act) -> np.ndarray:
         own = self.layer.stored(act)

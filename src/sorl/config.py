@@ -63,8 +63,9 @@ class SurvivalConfig:
     avoid: Literal[tuple(_AVOIDANCES)] = "paper"  # type: ignore[valid-type]
     """Action executed when the gate fires: paper (f(a) = -a in the env's units, clipped to the
     action box: on TORCS -steer, no throttle, no brake), reflect (about the box centre: -a in
-    normalised units; negate is its old name), brake (keep steering, cut the throttle), or
-    min-danger (the candidate of least D)."""
+    normalised units; negate is its old name), brake (keep steering, cut the throttle),
+    min-danger (the candidate of least D), or recovery (a recovery actor trained to minimise
+    D(s, .); sorl's addition)."""
     brake_throttle_dims: tuple[int, ...] = (1,)
     """brake avoidance: action dimensions set to their lowest value (the throttle)."""
     brake_dims: tuple[int, ...] = ()
@@ -79,6 +80,22 @@ class SurvivalConfig:
     """Action entering the replay buffer: the executed one (paper) or the proposed one."""
     min_terminations: int = 1
     """The gate stays off until D has been trained on this many labelled early terminations."""
+    danger: Literal["labels", "td"] = "labels"
+    """How D learns: labels (the paper's: supervised on f_d(i, n) of the pairs of early-ended
+    episodes) or td (sorl's addition: the discounted probability that the episode ends early,
+    by temporal difference on every transition, BCE on the sigmoid's logit; docs/survival.md)."""
+    gamma_danger: float = 0.99
+    """td: discount of D's target term' + (1 - term') gamma_danger D_target(s', a'); a horizon
+    of ~1 / (1 - gamma_danger) steps (0.99: 100 steps, 2 s on TORCS: a braking distance)."""
+    danger_tau: float = 0.005
+    """td: update rate of D's target network per update of D (Polyak), in (0, 1]."""
+    failure_fraction: float = 0.0
+    """td: fraction of each minibatch of D drawn from the transitions that ended in a failure
+    (Recovery RL oversamples them; 0: uniform over D's transitions)."""
+    recovery_hidden: tuple[int, ...] = (64, 64)
+    """recovery avoidance: hidden layer sizes of the recovery actor, which minimises D(s, .)."""
+    recovery_lr: float = 1e-3
+    """recovery avoidance: Adam learning rate of the recovery actor."""
 
 
 @dataclass
@@ -365,8 +382,15 @@ def validate(cfg: TrainConfig) -> TrainConfig:
                 raise ConfigError(f"survival.{f.name} must be positive sizes, got {v}")
         elif f.name.endswith(("batch_size", "buffer_size", "candidates")) and v <= 0:
             raise ConfigError(f"survival.{f.name} must be > 0, got {v}")
-        elif f.name == "lr" and not (v > 0 and math.isfinite(v)):
+        elif f.name in ("lr", "recovery_lr") and not (v > 0 and math.isfinite(v)):
             raise ConfigError(f"survival.{f.name} must be a positive number, got {v}")
+    sv = cfg.survival
+    if not 0 < sv.gamma_danger < 1:
+        raise ConfigError(f"survival.gamma_danger must be in (0, 1), got {sv.gamma_danger}")
+    if not 0 < sv.danger_tau <= 1:
+        raise ConfigError(f"survival.danger_tau must be in (0, 1], got {sv.danger_tau}")
+    if not 0 <= sv.failure_fraction <= 1:
+        raise ConfigError(f"survival.failure_fraction must be in [0, 1], got {sv.failure_fraction}")
     if not cfg.survival.threshold >= 0:
         raise ConfigError(f"survival.threshold must be >= 0, got {cfg.survival.threshold}")
     if not (cfg.survival.gate_reward_scale > 0 and math.isfinite(cfg.survival.gate_reward_scale)):

@@ -87,7 +87,8 @@ class Layer:
         """The action the step's transition is learnt under."""
         return act.action
 
-    def observe(self, obs: np.ndarray, act: Act, reward: float) -> None:
+    def observe(self, obs: np.ndarray, act: Act, reward: float, next_obs: np.ndarray,
+                terminated: bool) -> None:  # fmt: skip
         """A step was taken."""
 
     def batch(self) -> Any:

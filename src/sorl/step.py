@@ -70,7 +70,7 @@ class LayerCore(NamedTuple):
 
     #: (layer params, obs, proposed action, layer inputs, key) -> arrays packed after the action
     rate: Callable[..., tuple[jax.Array, ...]]
-    #: (layer state, layer batch) -> (layer state, loss); None: the layer does not learn
+    #: (layer state, layer batch, base state) -> (layer state, loss); None: it does not learn
     update: Callable[..., tuple[Any, jax.Array]] | None
     #: layer state -> what ``rate`` reads (D's parameters)
     params: Callable[[Any], Any]
@@ -131,7 +131,7 @@ def make_step(algo: Algorithm, mu: np.ndarray, core: LayerCore = NO_LAYER) -> St
 
     def layer_learn(c: Carry, lbatch: Any) -> tuple[Carry, jax.Array]:
         assert core.update is not None
-        ls, loss = core.update(c.layer, lbatch)
+        ls, loss = core.update(c.layer, lbatch, c.base)
         return c._replace(layer=ls), loss
 
     def learn(c: Carry, batch: dict, lbatch: Any) -> tuple[Carry, Any, Any]:

@@ -10,6 +10,8 @@ returns a normalised action, and says in which units it negates.
   becomes brake 1 - a. Not the paper's f (it is what sorl called ``negate`` before 2026-12-12).
 - ``brake``: keep steering, cut the throttle (and press a brake dimension if one is named).
 - ``min-danger``: among the proposal, its reflection and perturbations of it, the one of least D.
+- ``recovery``: the recovery actor's action, a policy trained to minimise D(s, .)
+  (:mod:`sorl.survival.recovery`; sorl's addition, after Recovery RL).
 
 Adding an avoidance is one function here decorated with :func:`register`: the choices of
 ``survival.avoid`` (and ``--help``) are this registry's names. One that needs D on the device
@@ -40,25 +42,38 @@ class Context:
     cfg: Any  # the SurvivalConfig (sorl.config reads this module: no import back)
 
 
-#: (predict(obs batch, action batch) -> D, obs, proposed action, key, cfg) -> candidate action
-DeviceRule = Callable[[Callable[[jax.Array, jax.Array], jax.Array], jax.Array, jax.Array,
-                       jax.Array, Any], jax.Array]  # fmt: skip
+class DeviceContext(NamedTuple):
+    """What a device rule may read, inside the step's compiled call (JAX arrays)."""
+
+    predict: Callable[[jax.Array, jax.Array], jax.Array]  # D(obs batch, action batch)
+    recover: Callable[[jax.Array], jax.Array] | None  # the recovery actor on an obs batch
+    obs: jax.Array
+    proposed: jax.Array
+    key: jax.Array  # this step's key of the layer's stream (rules with ``draws``)
+    cfg: Any  # the SurvivalConfig
+
+
+#: DeviceContext -> the candidate action, computed on the device with the step's D values
+DeviceRule = Callable[[DeviceContext], jax.Array]
 
 
 class Avoidance(NamedTuple):
     host: Callable[[Context], np.ndarray]
     device: DeviceRule | None  # the candidate computed on the device, with the step
+    draws: bool = False  # whether ``device`` draws random numbers (the layer's key advances)
+    recovery: bool = False  # whether ``device`` reads the recovery actor (which then learns)
 
 
 REGISTRY: dict[str, Avoidance] = {}
 
 
-def register(*names: str, device: DeviceRule | None = None) -> Callable[[Any], Any]:
+def register(*names: str, device: DeviceRule | None = None, draws: bool = False,
+             recovery: bool = False) -> Callable[[Any], Any]:  # fmt: skip
     """Decorator: ``@register("brake")`` makes ``f(ctx) -> action`` the avoidance ``brake``."""
 
     def deco(fn: Callable[[Context], np.ndarray]) -> Callable[[Context], np.ndarray]:
         for name in names:
-            REGISTRY[name] = Avoidance(fn, device)
+            REGISTRY[name] = Avoidance(fn, device, draws, recovery)
         return fn
 
     return deco
@@ -123,13 +138,25 @@ def brake(ctx: Context) -> np.ndarray:
     return brake_action(ctx.proposed, c.brake_throttle_dims, c.brake_dims, c.brake_value)
 
 
-def _min_danger_device(predict: Any, obs: jax.Array, a: jax.Array, key: jax.Array,
-                       cfg: Any) -> jax.Array:  # fmt: skip
-    return min_danger(predict, obs, a, key, cfg.min_danger_candidates, cfg.min_danger_sigma)
+def _min_danger_device(dc: DeviceContext) -> jax.Array:
+    c = dc.cfg
+    return min_danger(dc.predict, dc.obs, dc.proposed, dc.key, c.min_danger_candidates,
+                      c.min_danger_sigma)  # fmt: skip
 
 
-@register("min-danger", device=_min_danger_device)
+@register("min-danger", device=_min_danger_device, draws=True)
 def min_danger_rule(ctx: Context) -> np.ndarray:
+    return np.asarray(ctx.candidate, np.float32)
+
+
+def _recovery_device(dc: DeviceContext) -> jax.Array:
+    assert dc.recover is not None
+    return dc.recover(dc.obs[None])[0]
+
+
+@register("recovery", device=_recovery_device, recovery=True)
+def recovery_rule(ctx: Context) -> np.ndarray:
+    """The recovery actor's action (sorl.survival.recovery): trained to minimise D(s, .)."""
     return np.asarray(ctx.candidate, np.float32)
 
 

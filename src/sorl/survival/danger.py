@@ -27,7 +27,8 @@ class DangerState(NamedTuple):
 
 
 class DangerModel(NamedTuple):
-    """Pure functions: ``init(key)``, ``predict(params, obs, act)``, ``update(state, batch)``;
+    """Pure functions: ``init(key)``, ``predict(params, obs, act)``, ``update(state, batch,
+    actor)`` (``actor``: the base policy's parameters, which a TD critic reads);
     ``unflatten(params)`` gives the network's parameter tree (flax's ``{"params": ...}``) and
     ``flatten(tree)`` the flat vector back."""
 
@@ -43,9 +44,19 @@ def _end_to_end(arrays: list[Any]) -> jax.Array:
     return jnp.concatenate([jnp.ravel(jnp.asarray(x)) for x in arrays])
 
 
-def make(cfg: SurvivalConfig, obs_dim: int, act_dim: int) -> DangerModel:
-    net = Danger(cfg.hidden)
-    tx = optax.adam(cfg.lr)
+class FlatNet(NamedTuple):
+    """D's network with its parameters as one flat vector: ``init(key)`` (flat θ),
+    ``logits(θ, obs, act)``, and the two layouts' converters."""
+
+    init: Any
+    logits: Any
+    unflatten: Any
+    flatten: Any
+
+
+def flat_net(hidden: tuple[int, ...], obs_dim: int, act_dim: int) -> FlatNet:
+    """The :class:`sorl.nets.Danger` network of ``hidden`` sizes on flat parameters."""
+    net = Danger(hidden)
     o, a = jnp.zeros((1, obs_dim)), jnp.zeros((1, act_dim))
     shapes_tree = jax.eval_shape(net.init, jax.random.PRNGKey(0), o, a)
     leaves, treedef = jax.tree.flatten(shapes_tree)
@@ -61,12 +72,24 @@ def make(cfg: SurvivalConfig, obs_dim: int, act_dim: int) -> DangerModel:
     def flatten(tree: Any) -> jax.Array:
         return _end_to_end(jax.tree.leaves(tree))
 
-    def init(key: jax.Array) -> DangerState:
-        theta = flatten(net.init(key, o, a))
-        return DangerState(theta, tx.init(theta))
+    def init(key: jax.Array) -> jax.Array:
+        return flatten(net.init(key, o, a))
 
     def logits(theta: jax.Array, obs: jax.Array, act: jax.Array) -> jax.Array:
         return net.apply(unflatten(theta), obs, act)
+
+    return FlatNet(init, logits, unflatten, flatten)
+
+
+def make(cfg: SurvivalConfig, obs_dim: int, act_dim: int) -> DangerModel:
+    """The paper's D: trained by supervised learning on the labels of early-ended episodes."""
+    fn = flat_net(cfg.hidden, obs_dim, act_dim)
+    unflatten, flatten, logits = fn.unflatten, fn.flatten, fn.logits
+    tx = optax.adam(cfg.lr)
+
+    def init(key: jax.Array) -> DangerState:
+        theta = fn.init(key)
+        return DangerState(theta, tx.init(theta))
 
     def predict(theta: jax.Array, obs: jax.Array, act: jax.Array) -> jax.Array:
         return jax.nn.sigmoid(logits(theta, obs, act))
@@ -78,7 +101,9 @@ def make(cfg: SurvivalConfig, obs_dim: int, act_dim: int) -> DangerModel:
         # The paper's choice: squared error on the sigmoid output.
         return jnp.mean((jax.nn.sigmoid(z) - b["label"]) ** 2)
 
-    def update(state: DangerState, b: dict[str, jax.Array]) -> tuple[DangerState, jax.Array]:
+    def update(state: DangerState, b: dict[str, jax.Array],
+               actor: Any = None) -> tuple[DangerState, jax.Array]:  # fmt: skip
+        del actor  # the labels already say what the policy did
         loss, g = jax.value_and_grad(loss_fn)(state.params, b)
         u, opt = tx.update(g, state.opt, state.params)
         return DangerState(optax.apply_updates(state.params, u), opt), loss

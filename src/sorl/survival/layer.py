@@ -23,15 +23,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from sorl import seeds
+from sorl.algorithms import Algorithm
 from sorl.config import TrainConfig
 from sorl.errors import CheckpointError
 from sorl.layer import Act, Host, Layer
-from sorl.replay import DeviceRows, LabelledBuffer
+from sorl.replay import DeviceRows, LabelledBuffer, ReplayBuffer
 from sorl.step import StepOut
 from sorl.survival import avoid as avoidance
-from sorl.survival import danger, labels, scoring
+from sorl.survival import danger, labels, recovery, scoring, td
 from sorl.survival.gate import Gate
-from sorl.survival.step import core, rated
+from sorl.survival.step import WithRecovery, core, rated
 
 #: What an evaluation's record holds of D's score since the last one (``danger_`` + key).
 DANGER_EVAL_KEYS = ("episodes", "early_episodes", "auroc_k10", "auroc_k50", "auroc_k150",
@@ -81,18 +82,33 @@ class SurvivalLayer(Layer):
     loss_columns = ("danger_loss",)
     step_columns: Mapping[str, float] = MappingProxyType({"danger": math.nan, "fired": 0.0})
 
-    def __init__(self, cfg: TrainConfig, obs_dim: int, act_dim: int, low: np.ndarray,
-                 high: np.ndarray, label: Any = None, avoid: Any = None):  # fmt: skip
+    def __init__(self, cfg: TrainConfig, algo: Algorithm, obs_dim: int, act_dim: int,
+                 low: np.ndarray, high: np.ndarray, label: Any = None,
+                 avoid: Any = None):  # fmt: skip
         sc = self.sc = cfg.survival
         self.obs_dim, self.act_dim, self.low, self.high = obs_dim, act_dim, low, high
         self.updates_per_step = sc.updates_per_step
         self.label_fn = labels.get(label if label is not None else sc.label)
         self.avoidance = avoidance.get(sc, avoid)
-        self.danger = danger.make(sc, obs_dim, act_dim)
         self.drng = seeds.rng(cfg.seed, seeds.LAYER)
-        self.labelled = LabelledBuffer(sc.buffer_size, obs_dim, act_dim)
-        self.drows = DeviceRows(self.labelled)
-        self.core = core(sc, self.danger, self.drows.split, self.avoidance)
+        self.td = sc.danger == "td"
+        if self.td:
+            # every transition, with the action executed: D rates what the agent did
+            self.danger = td.make(sc, obs_dim, act_dim, algo.policy)
+            self.transitions = ReplayBuffer(sc.buffer_size, obs_dim, act_dim)
+            gather: Any = dict
+        else:
+            self.danger = danger.make(sc, obs_dim, act_dim)
+            self.labelled = LabelledBuffer(sc.buffer_size, obs_dim, act_dim)
+            self.drows = DeviceRows(self.labelled)
+            split = self.drows.split
+
+            def gather(lb: tuple[Any, Any]) -> dict[str, Any]:
+                return split(*lb)
+
+        self.recovery = (recovery.make(sc, obs_dim, act_dim, self.danger.predict)
+                         if self.avoidance.recovery else None)  # fmt: skip
+        self.core = core(sc, self.danger, gather, self.avoidance, self.recovery)
         self.predict = jax.jit(self.danger.predict)
         self.terminations = 0
         self._dloss: Any = None
@@ -108,7 +124,10 @@ class SurvivalLayer(Layer):
 
     def init(self, seed: int) -> tuple[Any, Any]:
         dkey, k = jax.random.split(seeds.key(seed, seeds.LAYER))
-        return self.danger.init(k), dkey
+        if self.recovery is None:
+            return self.danger.init(k), dkey
+        kd, kr = jax.random.split(k)
+        return WithRecovery(self.danger.init(kd), self.recovery.init(kr)), dkey
 
     # -- the gate ------------------------------------------------------------------------------
     def gate_ready(self) -> bool:
@@ -156,7 +175,11 @@ class SurvivalLayer(Layer):
         """D(s, a) for batches of observations and environment-unit actions."""
         obs = np.atleast_2d(np.asarray(obs, np.float32))
         a = np.atleast_2d(agent.to_norm(act))
-        return np.asarray(self.predict(agent.carry.layer.params, obs, a))
+        return np.asarray(self.predict(self._dstate(agent.carry.layer).params, obs, a))
+
+    def _dstate(self, lstate: Any) -> Any:
+        """D's part of the layer's device state."""
+        return lstate.danger if self.recovery is not None else lstate
 
     def eval_policy(self, agent: Host, mode: str) -> Any:
         return GatedPolicy(agent, self)
@@ -171,8 +194,11 @@ class SurvivalLayer(Layer):
             return act.action
         return None
 
-    def observe(self, obs: np.ndarray, act: Act, reward: float) -> None:
+    def observe(self, obs: np.ndarray, act: Act, reward: float, next_obs: np.ndarray,
+                terminated: bool) -> None:  # fmt: skip
         fired, d = act.facts["fired"], act.facts["danger"]
+        if self.td:
+            self.transitions.add(obs, act.action, 0.0, next_obs, terminated)
         self._ep_fired += fired
         if math.isfinite(d):  # a Python float: no NumPy call per step
             self._ep_d.append(d)
@@ -182,13 +208,30 @@ class SurvivalLayer(Layer):
         self.gate.reward(reward)
 
     def batch(self) -> Any:
-        """(the device rows, D's minibatch indices), or None before D has labels."""
+        """D's next minibatch, or None before D has data: (the device rows, the indices) of
+        labelled pairs; or the transitions, failures oversampled to ``failure_fraction``."""
+        if self.td:
+            return self._td_batch()
         if not self.labelled.size:
             return None
         idx = self.drng.integers(0, self.labelled.size, self.sc.batch_size)
         return self.drows.rows, idx.astype(np.int32)
 
+    def _td_batch(self) -> dict[str, np.ndarray] | None:
+        buf, n = self.transitions, self.sc.batch_size
+        if not buf.size:
+            return None
+        idx = buf.sample_indices(self.drng, n)
+        k = round(n * self.sc.failure_fraction)
+        if k:
+            fails = np.flatnonzero(buf.done[: buf.size])
+            if len(fails):
+                idx[:k] = fails[self.drng.integers(0, len(fails), k)]
+        return buf.gather(idx)
+
     def probe_batch(self) -> Any:
+        if self.td:
+            return self.transitions.gather(np.zeros(self.sc.batch_size, np.int64))
         return self.drows.rows, np.zeros(self.sc.batch_size, np.int32)
 
     def learned(self, loss: Any) -> None:
@@ -209,6 +252,9 @@ class SurvivalLayer(Layer):
         n = len(self._ep_obs)
         # an episode the simulator cut short says nothing about danger: no labels either way
         if not n or failed:
+            return 0
+        if self.td:  # D learns from every transition (observe): nothing to label
+            self.terminations += bool(terminated)
             return 0
         if terminated:
             y = labels.episode_labels(self.label_fn, n)
@@ -280,9 +326,11 @@ class SurvivalLayer(Layer):
 
     # -- persistence ---------------------------------------------------------------------------
     def state_dict(self, state: Any, key: Any) -> dict[str, Any]:
+        data = ({"transitions": self.transitions.state_dict()} if self.td
+                else {"labelled": self.labelled.state_dict()})  # fmt: skip
         return {
             "dstate": jax.device_get(state),
-            "labelled": self.labelled.state_dict(),
+            **data,
             "terminations": self.terminations,
             "dloss": None if self._dloss is None else float(self._dloss),
             "dkey": np.asarray(key),
@@ -291,9 +339,15 @@ class SurvivalLayer(Layer):
         }
 
     def load_state_dict(self, s: Mapping[str, Any], like: Any) -> tuple[Any, Any]:
-        dstate = danger.restore(s["dstate"], like)
-        self.labelled.load_state_dict(s["labelled"])
-        self.drows.load(self.labelled)
+        if self.td or self.recovery is not None:
+            dstate = _restore_tree(s["dstate"], like)
+        else:
+            dstate = danger.restore(s["dstate"], like)
+        if self.td:
+            self.transitions.load_state_dict(s["transitions"])
+        else:
+            self.labelled.load_state_dict(s["labelled"])
+            self.drows.load(self.labelled)
         self.terminations = int(s["terminations"])
         if "dkey" not in s:
             raise CheckpointError(
@@ -305,6 +359,17 @@ class SurvivalLayer(Layer):
         self._scored = [scoring.EpisodeSignal(d, f, e) for d, f, e in s.get("scored", [])]
         self._dloss = None if s["dloss"] is None else jnp.asarray(s["dloss"], jnp.float32)
         return dstate, jnp.asarray(s["dkey"])
+
+
+def _restore_tree(saved: Any, like: Any) -> Any:
+    """A checkpoint's layer state as ``like``'s structure (a TD critic, a recovery actor)."""
+    leaves, treedef = jax.tree.leaves(saved), jax.tree.structure(like)
+    if len(leaves) != treedef.num_leaves or any(
+            np.shape(x) != np.shape(y) for x, y in zip(leaves, jax.tree.leaves(like), strict=True)):
+        raise CheckpointError("checkpoint's survival-layer state differs from the config "
+                              "(survival.danger, avoid or sizes); use the config it was written "
+                              "with")  # fmt: skip
+    return jax.tree.unflatten(treedef, [jnp.asarray(x) for x in leaves])
 
 
 __all__ = ["DANGER_EVAL_KEYS", "GatedPolicy", "SurvivalLayer"]

@@ -1,16 +1,16 @@
 """The survival layer's device part (:class:`sorl.step.LayerCore`): what the compiled step
-rates and how D learns.
+rates and how D (and the recovery actor) learn.
 
 At each step D rates the previous pair (or the proposal, ``gate_on``) and, where the
-avoidance computes its candidate on the device (min-danger), that candidate; the host's gate
-then decides from them (:mod:`sorl.survival.gate`). Only what the configured gate and
+avoidance computes its candidate on the device (min-danger, recovery), that candidate; the
+host's gate then decides from them (:mod:`sorl.survival.gate`). Only what the configured gate and
 avoidance read is computed: a step's cost matters.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -18,8 +18,16 @@ import numpy as np
 
 from sorl.config import SurvivalConfig
 from sorl.step import LayerCore
-from sorl.survival.avoid import Avoidance
+from sorl.survival.avoid import Avoidance, DeviceContext
 from sorl.survival.danger import DangerModel
+from sorl.survival.recovery import Recovery
+
+
+class WithRecovery(NamedTuple):
+    """The layer's device state when a recovery actor learns beside D."""
+
+    danger: Any
+    recovery: Any
 
 
 def rated(v: np.ndarray, k: int) -> tuple[np.ndarray, float, float]:
@@ -28,33 +36,43 @@ def rated(v: np.ndarray, k: int) -> tuple[np.ndarray, float, float]:
     return v[:k], float(v[k]), float(v[k + 1])
 
 
-def core(sc: SurvivalConfig, danger: DangerModel, split: Callable[..., Any],
-         avoidance: Avoidance) -> LayerCore:  # fmt: skip
-    """The layer core of NA function ``danger``; ``split`` gathers D's minibatch from its
-    device rows (:class:`sorl.replay.DeviceRows`)."""
+def core(sc: SurvivalConfig, danger: DangerModel, batch: Callable[[Any], dict[str, Any]],
+         avoidance: Avoidance, recovery: Recovery | None = None) -> LayerCore:  # fmt: skip
+    """The layer core of NA function ``danger``; ``batch`` turns the host's layer batch into
+    D's minibatch inside the compiled step (the labelled pairs' device rows gathered, or the
+    transitions as they are); ``recovery``: the recovery actor, with ``avoid = "recovery"``."""
     predict = danger.predict
     need_prop = sc.gate_on == "proposed"
     need_prev = not need_prop
     device = avoidance.device
 
-    def rate(dparams: Any, obs: jax.Array, a: jax.Array, prev: tuple[jax.Array, jax.Array],
+    def rate(lparams: Any, obs: jax.Array, a: jax.Array, prev: tuple[jax.Array, jax.Array],
              key: Any) -> tuple[jax.Array, jax.Array, jax.Array]:  # fmt: skip
         """(the avoidance's candidate, D of the previous pair, D of the proposal); 0.0 for a
         D the gate does not read, the proposal for a candidate the avoidance does not use."""
+        dparams, rparams = lparams if recovery is not None else (lparams, None)
         prev_obs, prev_act = prev
         d_prev = (
             predict(dparams, prev_obs[None], prev_act[None])[0] if need_prev else jnp.float32(0)
         )
         d_prop = predict(dparams, obs[None], a[None])[0] if need_prop else jnp.float32(0)
-        cand = (
-            device(lambda o, c: predict(dparams, o, c), obs, a, key, sc) if device is not None
-            else a
-        )  # fmt: skip
-        return cand, d_prev, d_prop
+        if device is None:
+            return a, d_prev, d_prop
+        recover = None if recovery is None else (lambda o: recovery.act(rparams, o))
+        dc = DeviceContext(lambda o, c: predict(dparams, o, c), recover, obs, a, key, sc)
+        return device(dc), d_prev, d_prop
 
-    def update(dstate: Any, lbatch: tuple[jax.Array, jax.Array]) -> tuple[Any, jax.Array]:
-        rows, idx = lbatch
-        return danger.update(dstate, split(rows, idx))
+    def update(lstate: Any, lbatch: Any, base: Any) -> tuple[Any, jax.Array]:
+        b = batch(lbatch)
+        if recovery is None:
+            return danger.update(lstate, b, base.actor)
+        ds, loss = danger.update(lstate.danger, b, base.actor)
+        rs, _ = recovery.update(lstate.recovery, ds.params, b["obs"])
+        return WithRecovery(ds, rs), loss
 
-    return LayerCore(rate=rate, update=update, params=lambda s: s.params,
-                     draws=device is not None)  # fmt: skip
+    def params(lstate: Any) -> Any:
+        if recovery is None:
+            return lstate.params
+        return lstate.danger.params, lstate.recovery.params
+
+    return LayerCore(rate=rate, update=update, params=params, draws=avoidance.draws)

@@ -75,11 +75,19 @@ __all__ = [
 _ADDED_BOOKKEEPING = (
     "log_every_s", "checkpoint_minutes", "stop_at_unix", "frozen_evals", "eval_marks",
 )  # fmt: skip
+#: Settings added after every committed grid's plan hash (the TD danger critic and the recovery
+#: actor, 2026-12-24; off by default): left out of the plan hash and the run ids at their
+#: defaults.
+_ADDED_SINCE_PLANS = tuple(("survival", k, v) for k, v in (
+    ("danger", "labels"), ("gamma_danger", 0.99), ("danger_tau", 0.005),
+    ("failure_fraction", 0.0), ("recovery_hidden", [64, 64]), ("recovery_lr", 1e-3),
+))  # fmt: skip
 _ADDED_SETTINGS = (
     ("ddpg", "critic", "concat"),
     ("ddpg", "store_unclipped", False),
     ("survival", "gate_reward", "raw"),
     ("survival", "gate_reward_scale", 300.0),
+    *_ADDED_SINCE_PLANS,
 )
 
 
@@ -181,8 +189,9 @@ class Grid:
         grids written before it keep their hash."""
         data: dict[str, Any] = {
             "runs": [
-                {k: c for k, c in _run_config(self, v, self.first_seed).items()
-                 if k not in _ADDED_BOOKKEEPING}
+                _without(_ADDED_SINCE_PLANS,
+                         {k: c for k, c in _run_config(self, v, self.first_seed).items()
+                          if k not in _ADDED_BOOKKEEPING})
                 for v in self.variants
             ],
             "variants": [v.name for v in self.variants],
@@ -197,14 +206,19 @@ class Grid:
 
 
 # -- identity --------------------------------------------------------------------------------
-def _without_added(cfg: dict[str, Any]) -> dict[str, Any]:
-    """``cfg`` less the algorithm settings added later whose value computes what runs computed
-    before them, so that committed runs keep their ids; any other value is a new computation."""
+def _without(added: tuple[tuple[str, str, Any], ...], cfg: dict[str, Any]) -> dict[str, Any]:
+    """``cfg`` less the ``added`` (section, key, default) settings that hold their default."""
     out = dict(cfg)
-    for section, key, old in _ADDED_SETTINGS:
+    for section, key, old in added:
         if isinstance(out.get(section), dict) and out[section].get(key, old) == old:
             out[section] = {k: v for k, v in out[section].items() if k != key}
     return out
+
+
+def _without_added(cfg: dict[str, Any]) -> dict[str, Any]:
+    """``cfg`` less the algorithm settings added later whose value computes what runs computed
+    before them, so that committed runs keep their ids; any other value is a new computation."""
+    return _without(_ADDED_SETTINGS, cfg)
 
 
 def _identity(cfg: dict[str, Any]) -> dict[str, Any]:

@@ -1,0 +1,123 @@
+"""The TD danger critic and the recovery actor (sorl's additions to the survival layer)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import sorl
+from sorl import checkpoint
+from sorl.config import SurvivalConfig
+from sorl.nets import Danger
+from sorl.survival import recovery, td
+
+GAMMA = 0.5  # far from 1, so that 1, gamma and gamma^2 are far apart
+
+
+def test_the_td_target_of_a_failure_a_truncation_and_a_safe_step() -> None:
+    fail = jnp.array([1.0, 0.0, 0.0])
+    d_next = jnp.array([0.9, 0.8, 0.0])
+    np.testing.assert_allclose(td.td_target(fail, d_next, 0.9), [1.0, 0.72, 0.0])
+
+
+def _chain_batch() -> dict[str, np.ndarray]:
+    """A failure three transitions ahead (s0 -> s1 -> s2 -> failure) and a run that is cut by
+    the time limit (s3 -> s4, truncated: not a failure; s4 -> s4, safe for ever)."""
+    eye = np.eye(5, dtype=np.float32)
+    obs = eye[[0, 1, 2, 3, 4]]
+    nxt = eye[[1, 2, 2, 4, 4]]
+    done = np.array([0, 0, 1, 0, 0], np.float32)  # the truncation is no failure
+    return {"obs": obs, "act": np.zeros((5, 1), np.float32), "rew": np.zeros(5, np.float32),
+            "next_obs": nxt, "done": done}  # fmt: skip
+
+
+def test_td_danger_learns_discounted_failure_probabilities() -> None:
+    sc = SurvivalConfig(danger="td", gamma_danger=GAMMA, danger_tau=0.05, lr=1e-2,
+                        hidden=(32, 32))  # fmt: skip
+    model = td.make(sc, 5, 1, lambda actor, o: jnp.zeros((o.shape[0], 1)))  # a fixed policy
+    state = model.init(jax.random.PRNGKey(0))
+    b = {k: jnp.asarray(v) for k, v in _chain_batch().items()}
+    update = jax.jit(lambda s: model.update(s, b, None))
+    for _ in range(3000):
+        state, loss = update(state)
+    d = np.asarray(model.predict(state.params, b["obs"], b["act"]))
+    # the failing pair 1, then gamma and gamma^2 before it; the truncated run 0 throughout
+    np.testing.assert_allclose(d[[2, 1, 0]], [1.0, GAMMA, GAMMA**2], atol=0.03)
+    np.testing.assert_allclose(d[[3, 4]], [0.0, 0.0], atol=0.03)
+    assert np.isfinite(float(loss))
+
+
+def test_the_recovery_actor_lowers_danger_on_a_fixed_critic() -> None:
+    obs_dim, act_dim = 4, 2
+    net = Danger((32,))
+    theta = net.init(jax.random.PRNGKey(1), jnp.zeros((1, obs_dim)), jnp.zeros((1, act_dim)))
+
+    def predict(params, o, a):  # type: ignore[no-untyped-def]
+        return jax.nn.sigmoid(net.apply(params, o, a))
+
+    rec = recovery.make(SurvivalConfig(recovery_lr=1e-2), obs_dim, act_dim, predict)
+    rs = rec.init(jax.random.PRNGKey(2))
+    obs = jax.random.normal(jax.random.PRNGKey(3), (256, obs_dim))
+    before = float(jnp.mean(predict(theta, obs, rec.act(rs.params, obs))))
+    update = jax.jit(lambda s: rec.update(s, theta, obs))
+    for _ in range(300):
+        rs, _ = update(rs)
+    after = float(jnp.mean(predict(theta, obs, rec.act(rs.params, obs))))
+    rand = jax.random.uniform(jax.random.PRNGKey(4), (256, act_dim), minval=-1, maxval=1)
+    assert after < before - 0.05 and after < float(jnp.mean(predict(theta, obs, rand)))
+    assert np.all(np.abs(np.asarray(rec.act(rs.params, obs))) <= 1.0)  # in the action box
+
+
+RECOVERY = {"danger": "td", "avoid": "recovery", "gate": "threshold", "threshold": 0.0,
+            "store": "proposed", "min_terminations": 1}  # fmt: skip
+SMALL = {"ddpg": {"actor_hidden": [16, 16], "critic_hidden": [16, 16], "batch_size": 16},
+         "survival": {"hidden": [16, 16], "batch_size": 16, **RECOVERY}}  # fmt: skip
+
+
+def test_the_replay_holds_the_proposal_and_d_the_executed_action() -> None:
+    env = gym.make("InvertedPendulum-v5")
+    agent = sorl.make_agent("so-ddpg", env, seed=0, warmup_steps=20, **SMALL)
+    fired = 0
+    for ep in range(30):
+        obs, _ = env.reset(seed=ep)
+        agent.begin_episode()
+        while True:
+            act = agent.explore(obs)
+            nxt, r, te, tr, _ = env.step(agent.to_env(act.action))
+            nxt = np.asarray(nxt, np.float32)
+            i = agent.replay.ptr
+            agent.observe(obs, act, float(r), nxt, te, tr)
+            # the task policy learns from its proposal; D from what was executed, and both see
+            # the executed action's consequences
+            np.testing.assert_array_equal(agent.replay.act[i], act.proposed)
+            np.testing.assert_array_equal(agent.layer.transitions.act[i], act.action)
+            np.testing.assert_array_equal(agent.replay.next_obs[i], nxt)
+            np.testing.assert_array_equal(agent.layer.transitions.next_obs[i], nxt)
+            assert agent.layer.transitions.done[i] == float(te)
+            if act.facts["fired"]:
+                fired += 1
+                assert not np.allclose(act.action, act.proposed)
+            agent.train_step()
+            obs = nxt
+            if te or tr:
+                agent.end_episode(te, tr, {})
+                break
+    assert fired > 0 and agent.layer.terminations > 0
+    env.close()
+
+
+@pytest.mark.parametrize("avoid", ["recovery", "reflect"])
+def test_a_td_run_resumes_from_its_checkpoint(tmp_path, avoid: str) -> None:  # type: ignore[no-untyped-def]
+    env = gym.make("InvertedPendulum-v5")
+    settings = {**SMALL, "survival": {**SMALL["survival"], "avoid": avoid}}
+    agent = sorl.make_agent("so-ddpg", env, seed=1, warmup_steps=20, **settings)
+    sorl.train(agent, env, episodes=8, run_dir=tmp_path / "run", progress=False)
+    again = sorl.load(tmp_path / "run")
+    a, b = agent.state_dict(), again.state_dict()
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert checkpoint.load(tmp_path / "run")["agent"]["survival"]["transitions"]["size"] > 0
+    env.close()
