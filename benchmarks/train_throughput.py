@@ -1,5 +1,9 @@
 """Training throughput: sorl DDPG and SO-DDPG against Stable-Baselines3 DDPG, same settings.
 
+Also the recovery recipe's step (``recovery_over_ddpg_same_path``: the TD danger critic and the
+recovery actor, gate shut; issue 41's bar: at most 1.6x DDPG's time per step) and min-danger
+rating 16, 256 and 1024 candidates a step (``min_danger_K_over_ddpg``).
+
 A training step is act + environment step + one gradient update (300/600 units, batch 32) on
 InvertedPendulum-v5. The script also measures this machine's float32 matrix-multiply rate and
 reports the fraction of the compute limit reached: FLOPs per update (XLA's own count) times
@@ -122,6 +126,10 @@ def with_copies(make: Any) -> Any:
         sorl.xla.IN_PLACE = kept
 
 
+#: Candidates per step of the min-danger loops.
+MIN_DANGER_CANDIDATES = (16, 256, 1024)
+
+
 def sorl_rates(steps: int, warm: int, rounds: int = 6) -> tuple[dict[str, dict[str, float]],
                                                                 dict[str, SorlLoop]]:
     """DDPG and SO-DDPG steps/s, measured in alternating rounds (the order rotating) so that
@@ -138,6 +146,14 @@ def sorl_rates(steps: int, warm: int, rounds: int = 6) -> tuple[dict[str, dict[s
     loops["ddpg-twin"] = SorlLoop("ddpg", warm)
     # DDPG compiled with XLA's default copy insertion, which copies donated weights (sorl.xla)
     loops["ddpg-copies"] = with_copies(lambda: SorlLoop("ddpg", warm))
+    # The recovery recipe's step, gate shut as above: the TD danger critic and the recovery
+    # actor learning every step, the recovery action computed every step
+    loops["so-recovery-same-path"] = SorlLoop("so-ddpg", warm, min_terminations=10**9,
+                                              danger="td", avoid="recovery", store="proposed")
+    # min-danger rating k candidates in the step's one batched call of D, gate shut
+    for k in MIN_DANGER_CANDIDATES:
+        loops[f"so-min-danger-{k}"] = SorlLoop("so-ddpg", warm, min_terminations=10**9,
+                                               avoid="min-danger", min_danger_candidates=k)
     for lp in loops.values():
         lp.run(warm + 300, timed=False)  # warm-up, first terminations, every compilation
     order = list(loops.values())
@@ -199,7 +215,10 @@ def main() -> None:
     ratios = {"fused_over_unfused": ("ddpg", "ddpg-unfused"), "so_over_ddpg": ("so-ddpg", "ddpg"),
               "so_over_ddpg_same_path": ("so-ddpg-same-path", "ddpg"),
               "ddpg_twin_over_ddpg": ("ddpg-twin", "ddpg"),
-              "in_place_over_copies": ("ddpg", "ddpg-copies")}
+              "in_place_over_copies": ("ddpg", "ddpg-copies"),
+              "recovery_over_ddpg_same_path": ("so-recovery-same-path", "ddpg"),
+              **{f"min_danger_{k}_over_ddpg": (f"so-min-danger-{k}", "ddpg")
+                 for k in MIN_DANGER_CANDIDATES}}
     res["rounds"] = ns.rounds
     for key, (num, den) in ratios.items():
         t = paired_time_ratio(loops[num].rounds, loops[den].rounds)
@@ -216,6 +235,16 @@ def main() -> None:
     print(f"same, the gate never firing (DDPG's own episodes, D trained as usual): "
           f"{res['so_over_ddpg_same_path']:.3f}x (median {t['median']:.3f}; 95% interval "
           f"{t['ci95'][0]:.3f}-{t['ci95'][1]:.3f})")
+    t = res["recovery_over_ddpg_same_path_rounds"]
+    print(f"the recovery recipe (TD danger critic, recovery actor), gate shut, / DDPG: "
+          f"{res['recovery_over_ddpg_same_path']:.3f}x (median {t['median']:.3f}; 95% interval "
+          f"{t['ci95'][0]:.3f}-{t['ci95'][1]:.3f}); the paper's layer, gate shut: "
+          f"{res['so_over_ddpg_same_path']:.3f}x")
+    for k in MIN_DANGER_CANDIDATES:
+        t = res[f"min_danger_{k}_over_ddpg_rounds"]
+        print(f"min-danger rating {k} candidates a step, gate shut, / DDPG: "
+              f"{res[f'min_danger_{k}_over_ddpg']:.3f}x (95% interval "
+              f"{t['ci95'][0]:.3f}-{t['ci95'][1]:.3f})")
     t = res["ddpg_twin_over_ddpg_rounds"]
     print(f"null ratio, a second DDPG loop of the same seed / the first: "
           f"{res['ddpg_twin_over_ddpg']:.3f}x (95% interval {t['ci95'][0]:.3f}-{t['ci95'][1]:.3f}):"
