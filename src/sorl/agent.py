@@ -302,6 +302,11 @@ class Agent:
             self.carry, loss = self.step.layer_learn(self.carry, lbatch)
             self.layer.learned(loss)
 
+    def start(self, env: gym.Env) -> None:
+        """A new run begins (not a resumed one): the layer's work before the first step (the
+        survival layer's pretraining on a dataset, ``survival.pretrain``)."""
+        self.layer.start(self, env)
+
     def begin_episode(self) -> None:
         if self.noise is not None:
             self.noise.reset()

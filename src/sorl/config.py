@@ -96,6 +96,16 @@ class SurvivalConfig:
     """recovery avoidance: hidden layer sizes of the recovery actor, which minimises D(s, .)."""
     recovery_lr: float = 1e-3
     """recovery avoidance: Adam learning rate of the recovery actor."""
+    pretrain: str = ""
+    """A dataset (sorl collect --out PATH) that D (and the recovery actor) learn from before the
+    first online step: its transitions join D's (td) or its episodes are labelled (labels).
+    Written first with pretrain_policy when absent. Empty: none."""
+    pretrain_steps: int = 0
+    """Updates of D (and the recovery actor) on the pretraining data before the first step."""
+    pretrain_policy: Literal["random", "pcontroller", "checkpoint"] = "random"
+    """The policy that writes the pretraining dataset when it is absent (sorl collect --policy)."""
+    pretrain_episodes: int = 50
+    """Episodes of the pretraining dataset written when it is absent."""
 
 
 @dataclass
@@ -389,6 +399,11 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         raise ConfigError(f"survival.gamma_danger must be in (0, 1), got {sv.gamma_danger}")
     if not 0 < sv.danger_tau <= 1:
         raise ConfigError(f"survival.danger_tau must be in (0, 1], got {sv.danger_tau}")
+    if sv.pretrain_steps < 0 or sv.pretrain_episodes < 1:
+        raise ConfigError("survival.pretrain_steps must be >= 0 and survival.pretrain_episodes "
+                          f">= 1, got {sv.pretrain_steps} and {sv.pretrain_episodes}")
+    if sv.pretrain_steps and not sv.pretrain:
+        raise ConfigError("survival.pretrain_steps needs a dataset: set survival.pretrain PATH")
     if not 0 <= sv.failure_fraction <= 1:
         raise ConfigError(f"survival.failure_fraction must be in [0, 1], got {sv.failure_fraction}")
     if not cfg.survival.threshold >= 0:

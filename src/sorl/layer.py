@@ -70,6 +70,9 @@ class Layer:
         """(the layer's device state, its key) for a run of ``seed``."""
         return None, None
 
+    def start(self, host: Host, env: Any) -> None:
+        """A new run begins on ``env`` (not a resumed one): what comes before the first step."""
+
     def inputs(self) -> Any:
         """The layer's host inputs of the next exploring step."""
         return ()

@@ -1,4 +1,4 @@
-"""The ``sorl`` command line: train, evaluate, torcs, reproduce, report.
+"""The ``sorl`` command line: train, evaluate, collect, torcs, reproduce, report.
 
 Every ``train`` option is a field of :class:`sorl.config.TrainConfig`; nested ones are spelled
 ``--section.field`` (``--ddpg.actor-lr 1e-4``, ``--survival.gate threshold``). ``--config FILE``
@@ -30,6 +30,12 @@ def _torcs(argv: list[str]) -> int:
     return torcs_main(argv)
 
 
+def _collect(argv: list[str]) -> int:
+    from sorl.cli.collect import collect_main
+
+    return collect_main(argv)
+
+
 def _reproduce(argv: list[str]) -> int:
     from sorl.cli.reproduce import reproduce_main
 
@@ -43,8 +49,8 @@ def _report(argv: list[str]) -> int:
 
 
 #: Each command's module is imported when it runs: ``sorl --help`` loads none of them.
-COMMANDS = {"train": _train, "evaluate": _evaluate, "torcs": _torcs, "reproduce": _reproduce,
-            "report": _report}
+COMMANDS = {"train": _train, "evaluate": _evaluate, "collect": _collect, "torcs": _torcs,
+            "reproduce": _reproduce, "report": _report}
 
 
 def main(argv: list[str] | None = None) -> int:

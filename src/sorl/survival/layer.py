@@ -129,6 +129,54 @@ class SurvivalLayer(Layer):
         kd, kr = jax.random.split(k)
         return WithRecovery(self.danger.init(kd), self.recovery.init(kr)), dkey
 
+    # -- pretraining ---------------------------------------------------------------------------
+    def start(self, host: Host, env: Any) -> None:
+        """Pretraining (``survival.pretrain``): the dataset's transitions join D's (td), or its
+        episodes are labelled as online ones are (labels); then ``pretrain_steps`` updates of
+        D (and the recovery actor). The dataset is written first when it is absent."""
+        sc = self.sc
+        if not sc.pretrain:
+            return
+        from pathlib import Path
+
+        from sorl import datasets
+
+        path = Path(sc.pretrain)
+        if not path.exists():
+            policy = datasets.make_policy(sc.pretrain_policy, env, np.random.default_rng(0))
+            out = datasets.collect(env, policy, sc.pretrain_episodes, path,
+                                   name=f"pretrain-{sc.pretrain_policy}", progress=False)
+            print(f"sorl: wrote {out['episodes']} {sc.pretrain_policy} episodes "
+                  f"({out['failures']} early ends) to {path}", flush=True)  # fmt: skip
+        t = datasets.load(path, env.observation_space, env.action_space)
+        self._take(t)
+        for _ in range(sc.pretrain_steps):
+            host.carry, loss = host.step.layer_learn(host.carry, self.batch())
+            self.learned(loss)
+        print(f"sorl: pretrained D on {len(t.fail)} transitions of {len(t.lengths)} episodes "
+              f"({t.failures} early ends) for {sc.pretrain_steps} updates", flush=True)
+
+    def _take(self, t: Any) -> None:
+        """A dataset's transitions as D's data, its early ends counted toward the gate."""
+        self.terminations += t.failures
+        if self.td:
+            for i in range(len(t.fail)):
+                self.transitions.add(t.obs[i], t.act[i], 0.0, t.next_obs[i], bool(t.fail[i]))
+            return
+        ends = np.cumsum(t.lengths)
+        for end, n in zip(ends, t.lengths, strict=True):
+            sl = slice(end - n, end)
+            if not n:
+                continue
+            if t.fail[end - 1]:
+                y = labels.episode_labels(self.label_fn, int(n))
+            elif self.sc.survived == "zero":
+                y = np.zeros(n, np.float32)
+            else:
+                continue
+            pos = self.labelled.extend(t.obs[sl], t.act[sl], y)
+            self.drows.write(self.labelled, pos)
+
     # -- the gate ------------------------------------------------------------------------------
     def gate_ready(self) -> bool:
         return self.terminations >= self.sc.min_terminations

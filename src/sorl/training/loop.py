@@ -47,6 +47,8 @@ def run(
     # killed before its first checkpoint: nothing to continue from, start it again
     resume = resume and (rd / records.CKPT).exists()
     prog = _start(agent, rd, resume, episodes_log, evals_log)
+    if not resume:
+        agent.start(env)
     scalars = Scalars(rd / records.TENSORBOARD if cfg.tensorboard else None,
                       purge_step=prog.step if resume else None)  # fmt: skip
     monitor = Monitor(agent, prog, rd, resume)

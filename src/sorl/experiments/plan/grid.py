@@ -81,6 +81,8 @@ _ADDED_BOOKKEEPING = (
 _ADDED_SINCE_PLANS = tuple(("survival", k, v) for k, v in (
     ("danger", "labels"), ("gamma_danger", 0.99), ("danger_tau", 0.005),
     ("failure_fraction", 0.0), ("recovery_hidden", [64, 64]), ("recovery_lr", 1e-3),
+    ("pretrain", ""), ("pretrain_steps", 0), ("pretrain_policy", "random"),
+    ("pretrain_episodes", 50),
 ))  # fmt: skip
 _ADDED_SETTINGS = (
     ("ddpg", "critic", "concat"),
