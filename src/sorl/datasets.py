@@ -122,7 +122,8 @@ def collect(env: gym.Env, policy: Policy,
             bar(k + 1, failures)
         dataset_id = f"sorl/{name or 'collected'}-v0"
         with warnings.catch_warnings():  # Minari asks for a contact a dataset of ours lacks
-            warnings.filterwarnings("ignore", message="`author", category=UserWarning)
+            for what in ("author", "code_permalink"):
+                warnings.filterwarnings("ignore", message=f"`{what}", category=UserWarning)
             rec.create_dataset(dataset_id=dataset_id, algorithm_name=name or "sorl collect",
                                description="episodes written by sorl collect",
                                eval_env=env.spec)  # fmt: skip
