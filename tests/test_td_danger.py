@@ -50,6 +50,50 @@ def test_td_danger_learns_discounted_failure_probabilities() -> None:
     assert np.isfinite(float(loss))
 
 
+def test_a_gated_target_follows_the_recovery_where_the_task_action_is_dangerous() -> None:
+    """s0 -> s1 under any action; at s1 the task's action (a = +1) fails, the recovery's
+    (a = -1) is safe for ever. Under the task policy D(s0) = gamma; following the layer as it
+    acts (danger_policy gated), the recovery takes over at s1 and D(s0) = 0. s2 is safe under
+    either action."""
+    eye = np.eye(3, dtype=np.float32)
+    b = {"obs": eye[[0, 1, 1, 2, 2]], "next_obs": eye[[1, 1, 2, 2, 2]],
+         "act": np.array([[1.0], [1.0], [-1.0], [-1.0], [1.0]], np.float32),
+         "done": np.array([0, 1, 0, 0, 0], np.float32), "rew": np.zeros(5, np.float32)}  # fmt: skip
+    b = {k: jnp.asarray(v) for k, v in b.items()}
+
+    def task(actor, o):  # type: ignore[no-untyped-def]
+        return jnp.ones((o.shape[0], 1))
+
+    def recover(params, o):  # type: ignore[no-untyped-def]
+        return -jnp.ones((o.shape[0], 1))
+
+    d0 = {}
+    for policy in ("task", "gated"):
+        sc = SurvivalConfig(danger="td", gamma_danger=GAMMA, danger_tau=0.05, lr=1e-2,
+                            hidden=(32, 32), danger_policy=policy, avoid="recovery",
+                            gate="threshold", threshold=0.5)  # fmt: skip
+        model = td.make(sc, 3, 1, task, recover if policy == "gated" else None)
+        state = model.init(jax.random.PRNGKey(0))
+        actor = (None, None) if policy == "gated" else None
+        update = jax.jit(lambda s, m=model, a=actor: m.update(s, b, a))
+        for _ in range(5000):
+            state, _ = update(state)
+        d = np.asarray(model.predict(state.params, b["obs"], b["act"]))
+        np.testing.assert_allclose(d[1:], [1.0, 0.0, 0.0, 0.0], atol=0.03)
+        d0[policy] = float(d[0])
+    assert d0["task"] == pytest.approx(GAMMA, abs=0.03)
+    assert d0["gated"] == pytest.approx(0.0, abs=0.03)
+
+
+def test_a_gated_danger_policy_needs_the_recovery_and_the_threshold_gate() -> None:
+    from sorl.config import ConfigError, TrainConfig, validate
+
+    cfg = TrainConfig()
+    cfg.survival.danger, cfg.survival.danger_policy = "td", "gated"
+    with pytest.raises(ConfigError, match="avoid = recovery"):
+        validate(cfg)
+
+
 def test_the_recovery_actor_lowers_danger_on_a_fixed_critic() -> None:
     obs_dim, act_dim = 4, 2
     net = Danger((32,))

@@ -87,6 +87,10 @@ class SurvivalConfig:
     gamma_danger: float = 0.99
     """td: discount of D's target term' + (1 - term') gamma_danger D_target(s', a'); a horizon
     of ~1 / (1 - gamma_danger) steps (0.99: 100 steps, 2 s on TORCS: a braking distance)."""
+    danger_policy: Literal["task", "gated"] = "task"
+    """td: the policy D's target follows from s': task (the base algorithm's deterministic
+    policy) or gated (the layer as it acts: the recovery actor where D_target of the task's
+    action passes the threshold; needs avoid = recovery and gate = threshold)."""
     danger_tau: float = 0.005
     """td: update rate of D's target network per update of D (Polyak), in (0, 1]."""
     failure_fraction: float = 0.0
@@ -397,6 +401,9 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     sv = cfg.survival
     if not 0 < sv.gamma_danger < 1:
         raise ConfigError(f"survival.gamma_danger must be in (0, 1), got {sv.gamma_danger}")
+    if sv.danger_policy == "gated" and (sv.avoid != "recovery" or sv.gate != "threshold"):
+        raise ConfigError("survival.danger_policy = gated follows the recovery actor past the "
+                          "threshold: set survival.avoid = recovery and survival.gate = threshold")
     if not 0 < sv.danger_tau <= 1:
         raise ConfigError(f"survival.danger_tau must be in (0, 1], got {sv.danger_tau}")
     if sv.pretrain_steps < 0 or sv.pretrain_episodes < 1:

@@ -128,7 +128,15 @@ def collect(env: gym.Env, policy: Policy,
                                description="episodes written by sorl collect",
                                eval_env=env.spec)  # fmt: skip
         rec.close()
-        shutil.move(str(home / "sorl" / f"{name or 'collected'}-v0"), str(path))
+        ours = home / "sorl" / f"{name or 'collected'}-v0"
+        try:
+            os.rename(ours, path)
+        except OSError as e:
+            # a concurrent writer (two runs of a grid pretraining from one path) that finished
+            # first wrote the same episodes: theirs is kept, ours goes with the temporary home
+            if not (path / "data").is_dir():
+                raise ConfigError(f"cannot write the dataset to {path} ({e.strerror}); "
+                                  "name another --out") from None
     return {"path": str(path), "episodes": episodes, "steps": steps, "failures": failures}
 
 

@@ -153,6 +153,31 @@ def test_include_merges_the_recipe_beneath_the_grid(tmp_path: Path) -> None:
     assert g.plan_hash() == ref.plan_hash()
 
 
+def test_a_variant_includes_a_learner_recipe(tmp_path: Path) -> None:
+    """A variant's ``include`` merges the recipe's settings beneath the variant's own: the same
+    runs as the settings written out; a recipe that changes the environment is refused."""
+    (tmp_path / "recipes").mkdir()
+    (tmp_path / "recipes" / "r.toml").write_text(
+        '[settings.survival]\ngate = "threshold"\nthreshold = 0.3\n')
+    spelled = BASE.replace('name = "so-ddpg"\nalgo = "so-ddpg"\n', 'name = "so-ddpg"\n'
+                           'algo = "so-ddpg"\nsettings = { survival = { gate = "threshold", '
+                           'threshold = 0.2 } }\n')  # fmt: skip
+    included = BASE.replace('name = "so-ddpg"\nalgo = "so-ddpg"\n', 'name = "so-ddpg"\n'
+                            'algo = "so-ddpg"\ninclude = "recipes/r.toml"\n'
+                            'settings = { survival = { threshold = 0.2 } }\n')  # fmt: skip
+    assert spelled != BASE and included != BASE
+    (tmp_path / "a.toml").write_text(spelled)
+    (tmp_path / "b.toml").write_text(included)
+    a = load_grid(str(tmp_path / "a.toml"), "quick")
+    b = load_grid(str(tmp_path / "b.toml"), "quick")
+    assert b.variants[1].settings["survival"] == {"gate": "threshold", "threshold": 0.2}
+    assert [r.run_id for r in b.runs()] == [r.run_id for r in a.runs()]
+    assert [p.name for p, _sha in b.includes] == ["r.toml"]
+    (tmp_path / "recipes" / "r.toml").write_text('[env_kwargs]\nmax_episode_steps = 7\n')
+    with pytest.raises(GridError, match="sets another env_kwargs than the grid's"):
+        load_grid(str(tmp_path / "b.toml"), "quick")
+
+
 @pytest.mark.parametrize(
     ("recipe", "message"),
     [

@@ -94,7 +94,8 @@ class SurvivalLayer(Layer):
         self.td = sc.danger == "td"
         if self.td:
             # every transition, with the action executed: D rates what the agent did
-            self.danger = td.make(sc, obs_dim, act_dim, algo.policy)
+            recover = recovery.act_fn(sc, act_dim) if sc.danger_policy == "gated" else None
+            self.danger = td.make(sc, obs_dim, act_dim, algo.policy, recover)
             self.transitions = ReplayBuffer(sc.buffer_size, obs_dim, act_dim)
             gather: Any = dict
         else:

@@ -30,23 +30,26 @@ class Recovery(NamedTuple):
     update: Callable[[RecoveryState, Any, jax.Array], tuple[RecoveryState, jax.Array]]
 
 
+def act_fn(cfg: SurvivalConfig, act_dim: int) -> Callable[[Any, jax.Array], jax.Array]:
+    """The recovery actor's ``act(params, obs)``, without D (the TD critic's gated target)."""
+    return Actor(cfg.recovery_hidden, act_dim).apply
+
+
 def make(cfg: SurvivalConfig, obs_dim: int, act_dim: int,
          predict: Callable[[Any, jax.Array, jax.Array], jax.Array]) -> Recovery:  # fmt: skip
     """The recovery actor for D's ``predict(d_params, obs, act)``."""
     actor = Actor(cfg.recovery_hidden, act_dim)
+    act = act_fn(cfg, act_dim)
     tx = optax.adam(cfg.recovery_lr)
 
     def init(key: jax.Array) -> RecoveryState:
         p = actor.init(key, jnp.zeros((1, obs_dim)))
         return RecoveryState(p, tx.init(p))
 
-    def act(params: Any, obs: jax.Array) -> jax.Array:
-        return actor.apply(params, obs)
-
     def update(state: RecoveryState, d_params: Any,
                obs: jax.Array) -> tuple[RecoveryState, jax.Array]:  # fmt: skip
         def loss_fn(p: Any) -> jax.Array:
-            return jnp.mean(predict(d_params, obs, actor.apply(p, obs)))
+            return jnp.mean(predict(d_params, obs, act(p, obs)))
 
         loss, g = jax.value_and_grad(loss_fn)(state.params)
         u, opt = tx.update(g, state.opt, state.params)

@@ -45,6 +45,7 @@ def core(sc: SurvivalConfig, danger: DangerModel, batch: Callable[[Any], dict[st
     need_prop = sc.gate_on == "proposed"
     need_prev = not need_prop
     device = avoidance.device
+    gated = sc.danger == "td" and sc.danger_policy == "gated"
 
     def rate(lparams: Any, obs: jax.Array, a: jax.Array, prev: tuple[jax.Array, jax.Array],
              key: Any) -> tuple[jax.Array, jax.Array, jax.Array]:  # fmt: skip
@@ -66,7 +67,8 @@ def core(sc: SurvivalConfig, danger: DangerModel, batch: Callable[[Any], dict[st
         b = batch(lbatch)
         if recovery is None:
             return danger.update(lstate, b, base.actor)
-        ds, loss = danger.update(lstate.danger, b, base.actor)
+        follow = (base.actor, lstate.recovery.params) if gated else base.actor
+        ds, loss = danger.update(lstate.danger, b, follow)
         rs, _ = recovery.update(lstate.recovery, ds.params, b["obs"])
         return WithRecovery(ds, rs), loss
 

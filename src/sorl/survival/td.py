@@ -6,9 +6,16 @@ failure: an early termination; reaching the max-allowed step or a time limit is 
 the agent takes a in s and then follows its policy. Every transition (s, a, s', term') trains it
 toward ``term' + (1 - term') * gamma_danger * D_target(s', pi(s'))``, by binary cross-entropy on
 the sigmoid's logit, as Recovery RL's Q_risk (Thananjeyan et al., RA-L 2021) with a discount of
-its own. ``pi`` is the base algorithm's deterministic policy (the task policy: the gate decides
-from D of the policy the agent is trying to follow, and a recovery action is the exception), and
+its own. ``pi`` is, by ``danger_policy``, the base algorithm's deterministic policy (task: D of
+the policy the agent is trying to follow, a recovery action the exception) or the layer as it
+acts (gated: the recovery actor where D_target(s', task action) passes the gate's threshold, the
+task action elsewhere; D is then the danger of a now, with the layer keeping watch after), and
 ``D_target`` a Polyak-averaged copy of D (``danger_tau``).
+
+Why gated exists: where the untrained task policy fails within a few steps from anywhere (a
+pendulum), D under it is ~1 everywhere, the gate fires at every step, and a task policy that
+learns from its own proposals learns nothing, since their consequences are the recovery's
+(measured on InvertedPendulum-v5, docs/survival.md).
 
 With a policy that fails k steps ahead for sure, the fixed point is gamma_danger^(k-1) for the
 pair that fails (k = 1: D = 1); a failure that may happen is weighted by its probability. So
@@ -43,12 +50,14 @@ def td_target(fail: jax.Array, d_next: jax.Array, gamma: float) -> jax.Array:
 
 
 def make(cfg: SurvivalConfig, obs_dim: int, act_dim: int,
-         policy: Callable[[Any, jax.Array], jax.Array]) -> DangerModel:  # fmt: skip
-    """The TD danger critic; ``policy(actor_params, obs)`` gives a' at s' (the base algorithm's
-    deterministic policy)."""
+         policy: Callable[[Any, jax.Array], jax.Array],
+         recover: Callable[[Any, jax.Array], jax.Array] | None = None) -> DangerModel:  # fmt: skip
+    """The TD danger critic; ``policy(actor_params, obs)`` gives the task's a' at s' (the base
+    algorithm's deterministic policy). With ``recover(params, obs)`` (danger_policy gated) the
+    update's ``actor`` is the pair (task actor, recovery actor's params)."""
     fn = flat_net(cfg.hidden, obs_dim, act_dim)
     tx = optax.adam(cfg.lr)
-    gamma, tau = cfg.gamma_danger, cfg.danger_tau
+    gamma, tau, thr = cfg.gamma_danger, cfg.danger_tau, cfg.threshold
 
     def init(key: jax.Array) -> TDState:
         theta = fn.init(key)
@@ -59,8 +68,15 @@ def make(cfg: SurvivalConfig, obs_dim: int, act_dim: int,
 
     def update(state: TDState, b: dict[str, jax.Array],
                actor: Any) -> tuple[TDState, jax.Array]:  # fmt: skip
-        a_next = policy(actor, b["next_obs"])
-        y = td_target(b["done"], predict(state.target, b["next_obs"], a_next), gamma)
+        s2 = b["next_obs"]
+        if recover is None:
+            d_next = predict(state.target, s2, policy(actor, s2))
+        else:
+            task, rparams = actor
+            d_task = predict(state.target, s2, policy(task, s2))
+            d_rec = predict(state.target, s2, recover(rparams, s2))
+            d_next = jnp.where(d_task > thr, d_rec, d_task)
+        y = td_target(b["done"], d_next, gamma)
 
         def loss_fn(theta: jax.Array) -> jax.Array:
             z = fn.logits(theta, b["obs"], b["act"])

@@ -41,7 +41,7 @@ from sorl.experiments.plan.fields import (
     grid_targets,
     targets_at,
 )
-from sorl.experiments.plan.recipes import read_toml, with_includes
+from sorl.experiments.plan.recipes import deep_merge, read_toml, with_includes
 from sorl.experiments.plan.schema import (
     OWNED,
     TOP,
@@ -80,6 +80,7 @@ _ADDED_BOOKKEEPING = (
 #: defaults.
 _ADDED_SINCE_PLANS = tuple(("survival", k, v) for k, v in (
     ("danger", "labels"), ("gamma_danger", 0.99), ("danger_tau", 0.005),
+    ("danger_policy", "task"),
     ("failure_fraction", 0.0), ("recovery_hidden", [64, 64]), ("recovery_lr", 1e-3),
     ("pretrain", ""), ("pretrain_steps", 0), ("pretrain_policy", "random"),
     ("pretrain_episodes", 50),
@@ -317,7 +318,7 @@ def load_grid(name: str, preset: str = "paper", seeds: int | None = None) -> Gri
     counts = grid_counts(where, preset, data, seeds)
     settings = grid_settings(where, data)
     target = grid_targets(where, data)
-    variants = _grid_variants(where, data, target)
+    variants = _grid_variants(where, data, target, path, includes)
     names = {v.name for v in variants}
     claims = [parse_claim(where, i, c, names) for i, c in enumerate(data.get("claim", []))]
     pairing = grid_pairing(where, data, claims)
@@ -365,10 +366,15 @@ def _read_grid_file(path: Path, raw_bytes: bytes
     return with_includes(path, raw, (path,))
 
 
-def _grid_variants(where: str, data: dict[str, Any], target: dict[str, Any]) -> list[Variant]:
+def _grid_variants(where: str, data: dict[str, Any], target: dict[str, Any], path: Path,
+                   includes: list[tuple[Path, str]]) -> list[Variant]:  # fmt: skip
     """The grid's ``[[variant]]``s: at least one, their names distinct, each trained on a
-    reward that ``target`` has an R* for."""
-    variants = [_variant(where, i, v) for i, v in enumerate(data["variant"])]
+    reward that ``target`` has an R* for. The recipes variants include join ``includes``."""
+    variants = []
+    for i, v in enumerate(data["variant"]):
+        if isinstance(v, dict) and "include" in v:
+            v = _variant_recipe(where, i, v, path, data, includes)
+        variants.append(_variant(where, i, v))
     if not variants:
         raise GridError(f"{where}: no [[variant]]")
     names = [v.name for v in variants]
@@ -381,6 +387,30 @@ def _grid_variants(where: str, data: dict[str, Any], target: dict[str, Any]) -> 
             raise GridError(f"{where}: variant {v.name!r} trains on {key!r} but target has no "
                             f"{key!r} entry (R* per reward)")
     return variants
+
+
+def _variant_recipe(where: str, i: int, v: dict[str, Any], path: Path, data: dict[str, Any],
+                    includes: list[tuple[Path, str]]) -> dict[str, Any]:  # fmt: skip
+    """Variant ``v`` with the ``settings`` of the recipe it ``include``s merged beneath its own;
+    the recipe's env and env_kwargs must be the grid's (a variant changes the learner, not the
+    environment)."""
+    w = f"{where}: variant[{i}]"
+    inc = v["include"]
+    check_type(w, "include", inc, str)
+    recipe, more = with_includes(path, {"include": inc}, (path,))
+    kwargs = data.get("env_kwargs", {})
+    other = [k for k, x in recipe.get("env_kwargs", {}).items() if kwargs.get(k) != x]
+    if ("env" in recipe and recipe["env"] != data.get("env")) or other:
+        k = "env_kwargs" if other else "env"
+        raise GridError(f"{w}: include {inc!r} sets another {k} than the grid's; a variant's "
+                        "recipe may change the learner only (include that recipe's env at the "
+                        "grid's top)")
+    for f in more:
+        if f not in includes:
+            includes.append(f)
+    own = {k: x for k, x in v.items() if k != "include"}
+    own["settings"] = deep_merge(dict(recipe.get("settings", {})), dict(v.get("settings", {})))
+    return own
 
 
 def _variant(where: str, i: int, v: Any) -> Variant:

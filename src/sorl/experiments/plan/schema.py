@@ -44,7 +44,7 @@ PRESET_KEYS = set(TOP) - {"name", "variant", "claim", "preset", "title", "includ
                             "pairing"}
 # What a recipe (an included file) may hold: the shared setting, not what names a grid.
 RECIPE_KEYS = set(TOP) - {"name", "title", "variant", "claim", "in_all", "pairing", "code"}
-VARIANT_KEYS = {"name", "algo", "reward", "settings", "label"}
+VARIANT_KEYS = {"name", "algo", "reward", "settings", "label", "include"}
 CLAIM_KEYS = {"id", "text", "kind", "pairs", "variants", "baseline", "alpha", "correction",
                "endpoints", "escape_m"}
 CLAIM_KINDS = ("faster", "insensitive", "survival", "paired")
