@@ -109,3 +109,25 @@ def jax_leaves(tree):  # type: ignore[no-untyped-def]
     import jax
 
     return jax.tree.leaves(tree)
+
+
+def test_a_relative_path_and_a_second_writer(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """A recipe names its dataset relative to where sorl runs; two runs of a grid that find it
+    absent both write it, and the second keeps the first's (the same episodes)."""
+    monkeypatch.chdir(tmp_path)
+    env = gym.make("InvertedPendulum-v5")
+    rel = Path("runs") / "datasets" / "random"
+    first = datasets.collect(env, datasets.make_policy("random", env, np.random.default_rng(0)),
+                             3, rel, progress=False)  # fmt: skip
+    assert (tmp_path / rel / "data").is_dir() and first["failures"] > 0
+    before = sorted(p.name for p in (tmp_path / rel / "data").iterdir())
+    real_exists = Path.exists
+    # the second writer checked before the first finished: it does not see the dataset
+    monkeypatch.setattr(Path, "exists", lambda p: False if p == rel else real_exists(p))
+    datasets.collect(env, datasets.make_policy("random", env, np.random.default_rng(0)),
+                     3, rel, progress=False)  # fmt: skip
+    monkeypatch.setattr(Path, "exists", real_exists)
+    assert sorted(p.name for p in (tmp_path / rel / "data").iterdir()) == before
+    assert [p.name for p in (tmp_path / rel.parent).iterdir()] == ["random"]  # nothing left over
+    datasets.load(rel, env.observation_space, env.action_space)
+    env.close()

@@ -46,9 +46,37 @@ class Transitions:
 Policy = Callable[[np.ndarray, dict[str, Any]], np.ndarray]
 
 
+#: pcontroller's target speeds, km/h: one drawn uniformly per episode. On the lineage's TORCS
+#: setting the noisy lane keeper holds the track at 70-80 km/h and leaves it at 100 and above
+#: (measured: 100, 120, 140 km/h off track after 2490, 2334, 1718 steps), so a dataset of this
+#: range holds both laps and crashes.
+SPEEDS = (60.0, 140.0)
+
+
+class _PController:
+    """TORCS's proportional lane keeper with Gaussian action noise, its target speed drawn
+    per episode from ``speeds``."""
+
+    def __init__(self, rng: np.random.Generator, noise: float, speeds: tuple[float, float],
+                 low: np.ndarray, high: np.ndarray) -> None:  # fmt: skip
+        self.rng, self.noise, self.speeds, self.low, self.high = rng, noise, speeds, low, high
+        self.target = speeds[0]
+
+    def begin_episode(self) -> None:
+        self.target = float(self.rng.uniform(*self.speeds))
+
+    def __call__(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        from sorl.envs.torcs import pcontroller
+
+        a = pcontroller(info.get("sensors") or obs, self.target)
+        a = a + self.rng.normal(0.0, self.noise, 3)
+        return np.clip(a, self.low, self.high).astype(np.float32)
+
+
 def make_policy(name: str, env: gym.Env, rng: np.random.Generator, checkpoint: str = "",
-                noise: float = 0.1) -> Policy:  # fmt: skip
-    """``policy(obs, info) -> action`` in the env's units for ``name`` (:data:`POLICIES`)."""
+                noise: float = 0.1, speeds: tuple[float, float] = SPEEDS) -> Policy:  # fmt: skip
+    """``policy(obs, info) -> action`` in the env's units for ``name`` (:data:`POLICIES`); a
+    policy with a ``begin_episode()`` is told of each reset."""
     space = env.action_space
     if not isinstance(space, gym.spaces.Box):
         raise ConfigError(f"action space {space} is not a Box; sorl collects continuous actions")
@@ -56,17 +84,12 @@ def make_policy(name: str, env: gym.Env, rng: np.random.Generator, checkpoint: s
     if name == "random":
         return lambda obs, info: rng.uniform(low, high).astype(np.float32)
     if name == "pcontroller":
-        from sorl.envs.torcs import pcontroller
-
         if low.shape != (3,):
             raise ConfigError("policy pcontroller drives TORCS (a 3-d action); use random or "
                               "checkpoint for this env")  # fmt: skip
-
-        def noisy(obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
-            a = pcontroller(info.get("sensors") or obs) + rng.normal(0.0, noise, 3)
-            return np.clip(a, low, high).astype(np.float32)
-
-        return noisy
+        if not 0 < speeds[0] <= speeds[1]:
+            raise ConfigError(f"pcontroller speeds must be 0 < LOW <= HIGH km/h, got {speeds}")
+        return _PController(rng, noise, speeds, low, high)
     if name == "checkpoint":
         if not checkpoint:
             raise ConfigError("policy checkpoint needs --checkpoint RUN_DIR_OR_PKL")
@@ -80,7 +103,8 @@ def make_policy(name: str, env: gym.Env, rng: np.random.Generator, checkpoint: s
 @contextlib.contextmanager
 def _minari_home(path: Path) -> Iterator[Path]:
     """A private MINARI_DATASETS_PATH beside ``path``: Minari writes by dataset id under it."""
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+    # absolute: Minari joins a relative MINARI_DATASETS_PATH with itself
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent)).resolve()
     old = os.environ.get("MINARI_DATASETS_PATH")
     os.environ["MINARI_DATASETS_PATH"] = str(tmp)
     try:
@@ -112,6 +136,7 @@ def collect(env: gym.Env, policy: Policy,
         rec = minari.DataCollector(env, data_format="hdf5", record_infos=False)
         bar = _bar(progress, episodes)
         for k in range(episodes):
+            getattr(policy, "begin_episode", lambda: None)()
             obs, info = rec.reset(seed=seed + k)
             while True:
                 obs, _, term, trunc, info = rec.step(policy(obs, info))

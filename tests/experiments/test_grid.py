@@ -171,10 +171,16 @@ def test_a_variant_includes_a_learner_recipe(tmp_path: Path) -> None:
     a = load_grid(str(tmp_path / "a.toml"), "quick")
     b = load_grid(str(tmp_path / "b.toml"), "quick")
     assert b.variants[1].settings["survival"] == {"gate": "threshold", "threshold": 0.2}
+    # a second variant including the same recipe gets its settings too
+    (tmp_path / "c.toml").write_text(included + '[[variant]]\nname = "so-ddpg-2"\n'
+                                     'algo = "so-ddpg"\ninclude = "recipes/r.toml"\n')
+    c = load_grid(str(tmp_path / "c.toml"), "quick")
+    assert c.variants[-1].settings["survival"] == {"gate": "threshold", "threshold": 0.3}
+    assert [p.name for p, _sha in c.includes] == ["r.toml"]
     assert [r.run_id for r in b.runs()] == [r.run_id for r in a.runs()]
     assert [p.name for p, _sha in b.includes] == ["r.toml"]
     (tmp_path / "recipes" / "r.toml").write_text('[env_kwargs]\nmax_episode_steps = 7\n')
-    with pytest.raises(GridError, match="sets another env_kwargs than the grid's"):
+    with pytest.raises(GridError, match=r"r\.toml sets the environment; a variant.s recipe"):
         load_grid(str(tmp_path / "b.toml"), "quick")
 
 

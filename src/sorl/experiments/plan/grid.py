@@ -370,10 +370,10 @@ def _grid_variants(where: str, data: dict[str, Any], target: dict[str, Any], pat
                    includes: list[tuple[Path, str]]) -> list[Variant]:  # fmt: skip
     """The grid's ``[[variant]]``s: at least one, their names distinct, each trained on a
     reward that ``target`` has an R* for. The recipes variants include join ``includes``."""
-    variants = []
+    variants, own = [], set(includes)
     for i, v in enumerate(data["variant"]):
         if isinstance(v, dict) and "include" in v:
-            v = _variant_recipe(where, i, v, path, data, includes)
+            v = _variant_recipe(where, i, v, path, own, includes)
         variants.append(_variant(where, i, v))
     if not variants:
         raise GridError(f"{where}: no [[variant]]")
@@ -389,27 +389,32 @@ def _grid_variants(where: str, data: dict[str, Any], target: dict[str, Any], pat
     return variants
 
 
-def _variant_recipe(where: str, i: int, v: dict[str, Any], path: Path, data: dict[str, Any],
+def _variant_recipe(where: str, i: int, v: dict[str, Any], path: Path,
+                    grids: set[tuple[Path, str]],
                     includes: list[tuple[Path, str]]) -> dict[str, Any]:  # fmt: skip
-    """Variant ``v`` with the ``settings`` of the recipe it ``include``s merged beneath its own;
-    the recipe's env and env_kwargs must be the grid's (a variant changes the learner, not the
-    environment)."""
+    """Variant ``v`` with the ``settings`` of the recipe it ``include``s merged beneath its own:
+    those of every recipe on the way that the grid does not include itself (``grids``). Those
+    recipes may not set the environment (a variant changes the learner) and join
+    ``includes``."""
     w = f"{where}: variant[{i}]"
     inc = v["include"]
     check_type(w, "include", inc, str)
-    recipe, more = with_includes(path, {"include": inc}, (path,))
-    kwargs = data.get("env_kwargs", {})
-    other = [k for k, x in recipe.get("env_kwargs", {}).items() if kwargs.get(k) != x]
-    if ("env" in recipe and recipe["env"] != data.get("env")) or other:
-        k = "env_kwargs" if other else "env"
-        raise GridError(f"{w}: include {inc!r} sets another {k} than the grid's; a variant's "
-                        "recipe may change the learner only (include that recipe's env at the "
-                        "grid's top)")
-    for f in more:
+    _, chain = with_includes(path, {"include": inc}, (path,))
+    settings: dict[str, Any] = {}
+    # the recipes on the way that the grid does not include itself, deepest first: the grid's
+    # own (and its preset's) settings stay beneath the variant's only where the variant's
+    # recipes set nothing
+    for f in reversed([f for f in chain if f not in grids]):
+        raw = read_toml(f[0], f[0].read_bytes(), "recipe file")
+        if "env" in raw or "env_kwargs" in raw:
+            raise GridError(f"{w}: include {inc!r}: {f[0].name} sets the environment; a "
+                            "variant's recipe may change the learner only (include it at the "
+                            "grid's top)")
+        settings = deep_merge(settings, dict(raw.get("settings", {})))
         if f not in includes:
             includes.append(f)
     own = {k: x for k, x in v.items() if k != "include"}
-    own["settings"] = deep_merge(dict(recipe.get("settings", {})), dict(v.get("settings", {})))
+    own["settings"] = deep_merge(settings, dict(v.get("settings", {})))
     return own
 
 
