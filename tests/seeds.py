@@ -105,18 +105,82 @@ def run_seeds(
     return sum(r.passed for r in ordered) >= k, ordered
 
 
-def _child(case: str, seed: int, budget: int, run_dir: str) -> None:
+@dataclass
+class FullResult:
+    """A run trained to its whole budget: its training failures and its first passing
+    evaluation (of the agent as it acts: gated for an SO agent)."""
+
+    case: str
+    seed: int
+    failures: int
+    steps: int
+    first_pass_step: int | None
+
+    @property
+    def per_100k(self) -> float:
+        return self.failures / max(self.steps, 1) * 1e5
+
+
+def _read_full(case: str, seed: int, run_dir: Path, bar: float) -> FullResult:
+    def rows(name: str) -> list[dict]:
+        f = run_dir / name
+        return [json.loads(x) for x in f.read_text().splitlines() if x.strip()]
+
+    passed = [e["step"] for e in rows("evals.jsonl")
+              if e.get("eval_return_gated", e["eval_return"]) >= bar
+              and e.get("eval_survived_gated", e["eval_survived"]) >= 1.0]  # fmt: skip
+    failures = sum(bool(e["terminated"]) for e in rows("episodes.jsonl"))
+    return FullResult(case, seed, failures, _steps(run_dir), passed[0] if passed else None)
+
+
+def run_full(cases: list[str], seeds: list[int], budget: int, root: Path, bar: float,
+             timeout_s: float) -> dict[tuple[str, int], FullResult]:  # fmt: skip
+    """Train every case for every seed at once, each to its whole ``budget`` (no early stop:
+    training failures are compared over the same steps)."""
+    procs = {}
+    for case in cases:
+        for s in seeds:
+            rd = root / f"{case}-s{s}"
+            log = (root / f"{case}-s{s}.log").open("wb")
+            procs[case, s] = (subprocess.Popen(
+                [sys.executable, "-m", "tests.seeds", case, str(s), str(budget), str(rd), "full"],
+                cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, env=_child_env()), log)
+    try:
+        for (case, s), (p, log) in procs.items():
+            p.wait(timeout=timeout_s)
+            log.close()
+            if p.returncode != 0:
+                tail = (root / f"{case}-s{s}.log").read_text()[-2000:]
+                raise RuntimeError(f"{case} seed {s} exited {p.returncode}:\n{tail}")
+    finally:
+        for p, log in procs.values():
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+            log.close()
+    return {k: _read_full(*k, root / f"{k[0]}-s{k[1]}", bar) for k in procs}
+
+
+def _child(case: str, seed: int, budget: int, run_dir: str, full: bool = False) -> None:
     import gymnasium as gym
 
     import sorl
-    from tests.test_learning import CASES, STOP
+    from tests.test_learning import CASES, SAFETY_CASES, STOP
 
-    extra = dict(CASES[case].settings)
+    extra = dict((CASES | SAFETY_CASES)[case].settings)
     algo = extra.pop("algo", case)
+    stop = dict(STOP)
+    if full:
+        for k in ("stop_return", "stop_after_evals"):
+            stop.pop(k)
+    sv = extra.get("survival", {})
+    if sv.get("pretrain_steps"):  # the run writes its own pretraining dataset
+        extra["survival"] = {**sv, "pretrain": f"{run_dir}-pretrain"}
     env = gym.make("InvertedPendulum-v5")
-    agent = sorl.make_agent(algo, env, seed=seed, warmup_steps=1000, **STOP, **extra)
+    agent = sorl.make_agent(algo, env, seed=seed, warmup_steps=1000, **stop, **extra)
     sorl.train(agent, env, steps=budget, run_dir=run_dir, progress=False)
 
 
 if __name__ == "__main__":
-    _child(sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4])
+    _child(sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4],
+           full=sys.argv[5:] == ["full"])

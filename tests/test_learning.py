@@ -20,7 +20,7 @@ from typing import Any
 
 import pytest
 
-from tests.seeds import run_seeds
+from tests.seeds import run_full, run_seeds
 
 pytestmark = pytest.mark.slow
 
@@ -91,3 +91,44 @@ def test_learns_inverted_pendulum(case, tmp_path):
         for r in results
     )
     assert ok, f"{case}: fewer than {K} of {len(SEEDS)} seeds reached {BAR} in {c.budget} ({seen})"
+
+
+# -- fewer failures: the recovery recipe against its base algorithm ---------------------------
+# InvertedPendulum-v5 ends an episode on failure (the pole past 0.2 rad), so every early end is
+# a failure. SO-DDPG with the recovery recipe (experiments/recipes/so-recovery.toml) on this
+# task's time scale: 25 steps/s, so gamma_danger 0.9 (a ~10-step, 0.4 s horizon) and a gate at
+# 0.5; D pretrained on 50 uniform-random episodes (the run writes them itself), its target
+# following the layer as it acts. Measured (20k steps, seeds 0-4, one XLA thread; seeds 0-1
+# gave the same counts under the default numerics; docs/survival.md), training failures per
+# 100k steps, DDPG against SO, and SO's first passing gated evaluation:
+#   s0 2545 / 910 (-64%, 4.5k)  s1 2335 / 665 (-72%, 7.3k)  s2 2525 / 1655 (-34%, 9.1k)
+#   s3 2690 / 1415 (-47%, 10.0k)  s4 2680 / 670 (-75%, 9.8k)
+# The margin, 30%, is below every seed's cut; the second-best of seeds 0-2 (64%) decides.
+RECOVERY = {"danger": "td", "danger_policy": "gated", "gamma_danger": 0.9,
+            "failure_fraction": 0.25, "avoid": "recovery", "gate": "threshold",
+            "threshold": 0.5, "gate_on": "proposed", "store": "executed",
+            "pretrain_policy": "random",
+            "pretrain_episodes": 50, "pretrain_steps": 2000}  # fmt: skip
+SAFETY_CASES: dict[str, Case] = {
+    "ddpg-budget": Case({**DDPG, "algo": "ddpg"}, 20_000),
+    "so-ddpg-recovery": Case({**DDPG, "algo": "so-ddpg", "survival": RECOVERY}, 20_000),
+}
+SAFETY_SEEDS = (0, 1, 2)
+#: SO's training failures per 100k steps at most (1 - MARGIN) times its base's, seed for seed
+MARGIN = 0.3
+
+
+def test_the_recovery_recipe_fails_less_than_its_base_and_still_learns(tmp_path):
+    """k of n seeds: SO-DDPG with the recovery recipe has at least MARGIN fewer training
+    failures per 100k steps than DDPG of the same seed over the same 20k steps, and the agent as
+    it acts (gated) reaches BAR within that budget, as DDPG's learning test asks of DDPG."""
+    budget = SAFETY_CASES["ddpg-budget"].budget
+    res = run_full(list(SAFETY_CASES), list(SAFETY_SEEDS), budget, tmp_path, BAR, timeout_s=3000)
+    rows, ok = [], 0
+    for s in SAFETY_SEEDS:
+        base, so = res["ddpg-budget", s], res["so-ddpg-recovery", s]
+        good = so.per_100k <= (1 - MARGIN) * base.per_100k and so.first_pass_step is not None
+        ok += good
+        rows.append(f"s{s}: {so.per_100k:.0f} vs {base.per_100k:.0f} per 100k, "
+                    f"passed at {so.first_pass_step}")
+    assert ok >= K, f"fewer than {K} of {len(SAFETY_SEEDS)} seeds: " + "; ".join(rows)
