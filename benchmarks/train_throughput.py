@@ -146,10 +146,12 @@ def sorl_rates(steps: int, warm: int, rounds: int = 6) -> tuple[dict[str, dict[s
     loops["ddpg-twin"] = SorlLoop("ddpg", warm)
     # DDPG compiled with XLA's default copy insertion, which copies donated weights (sorl.xla)
     loops["ddpg-copies"] = with_copies(lambda: SorlLoop("ddpg", warm))
-    # The recovery recipe's step, gate shut as above: the TD danger critic and the recovery
-    # actor learning every step, the recovery action computed every step
-    loops["so-recovery-same-path"] = SorlLoop("so-ddpg", warm, min_terminations=10**9,
-                                              danger="td", avoid="recovery", store="proposed")
+    # The recovery recipe's step (experiments/recipes/so-recovery.toml), gate shut as above:
+    # the TD danger critic (its target following the layer) and the recovery actor learning
+    # every step, failures oversampled, the recovery action computed every step
+    loops["so-recovery-same-path"] = SorlLoop(
+        "so-ddpg", warm, min_terminations=10**9, danger="td", danger_policy="gated",
+        avoid="recovery", gate_on="proposed", failure_fraction=0.25, threshold=0.4)
     # min-danger rating k candidates in the step's one batched call of D, gate shut
     for k in MIN_DANGER_CANDIDATES:
         loops[f"so-min-danger-{k}"] = SorlLoop("so-ddpg", warm, min_terminations=10**9,
