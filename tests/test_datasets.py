@@ -131,3 +131,25 @@ def test_a_relative_path_and_a_second_writer(tmp_path: Path, monkeypatch) -> Non
     assert [p.name for p in (tmp_path / rel.parent).iterdir()] == ["random"]  # nothing left over
     datasets.load(rel, env.observation_space, env.action_space)
     env.close()
+
+
+def test_collecting_leaves_the_env_open() -> None:
+    """The layer pretrains from the env it then trains in (a TORCS simulator that a close
+    would stop): collecting must not close it."""
+
+    class Watched(gym.Wrapper):
+        closed = 0
+
+        def close(self) -> None:
+            Watched.closed += 1
+            super().close()
+
+    env = Watched(gym.make("InvertedPendulum-v5"))
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        datasets.collect(env, datasets.make_policy("random", env, np.random.default_rng(0)),
+                         2, Path(d) / "ds", progress=False)  # fmt: skip
+    assert Watched.closed == 0
+    env.close()
+    assert Watched.closed == 1

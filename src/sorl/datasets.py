@@ -117,6 +117,13 @@ def _minari_home(path: Path) -> Iterator[Path]:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+class _KeepOpen(gym.Wrapper):
+    """``env`` with a ``close`` that leaves it open (its owner closes it)."""
+
+    def close(self) -> None:
+        pass
+
+
 def collect(env: gym.Env, policy: Policy,
             episodes: int, path: str | Path, seed: int = 0, name: str = "",
             progress: bool = True) -> dict[str, Any]:  # fmt: skip
@@ -133,7 +140,9 @@ def collect(env: gym.Env, policy: Policy,
     path.parent.mkdir(parents=True, exist_ok=True)
     failures = steps = 0
     with _minari_home(path) as home:
-        rec = minari.DataCollector(env, data_format="hdf5", record_infos=False)
+        # the caller's env stays open: Minari's close closes the env it wraps, and the
+        # survival layer goes on training in the env it pretrained from (a TORCS simulator)
+        rec = minari.DataCollector(_KeepOpen(env), data_format="hdf5", record_infos=False)
         bar = _bar(progress, episodes)
         for k in range(episodes):
             getattr(policy, "begin_episode", lambda: None)()

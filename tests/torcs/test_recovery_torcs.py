@@ -40,3 +40,22 @@ def test_collect_then_train_the_recovery_recipe_on_real_torcs(tmp_path, capsys) 
     # D, pretrained on crashes, rates danger from the first step; a low threshold opens the gate
     assert sum(e["gate_activations"] for e in eps) > 0
     assert "eval_return_gated" in read_jsonl(rd / "evals.jsonl")[0]
+
+
+def test_a_recipe_writes_its_absent_dataset_and_trains_on_in_the_same_simulator(
+        tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]  # fmt: skip
+    """The recipe's own path: the dataset is absent, the run writes it with the lane keeper
+    (60-140 km/h: most of its laps of the lineage's track end off it) in its own TORCS, then
+    trains on in that simulator (a collection that closed it crashed the first run of the
+    survival pilot)."""
+    data = tmp_path / "absent"
+    rd = tmp_path / "run"
+    rc = main(["train", "--config", "configs/recovery-torcs.toml", "--episodes", "2",
+               "--steps", "0", "--eval-every", "0", "--progress", "false", "--log-every-s", "0",
+               "--run-dir", str(rd), "--survival.pretrain", str(data),
+               "--survival.pretrain-episodes", "3", "--survival.pretrain-steps", "50"])  # fmt: skip
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "wrote 3 pcontroller episodes" in out and "pretrained D on" in out
+    assert (data / "data").is_dir()
+    assert len(read_jsonl(rd / "episodes.jsonl")) == 2
