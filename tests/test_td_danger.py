@@ -165,3 +165,44 @@ def test_a_td_run_resumes_from_its_checkpoint(tmp_path, avoid: str) -> None:  # 
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     assert checkpoint.load(tmp_path / "run")["agent"]["survival"]["transitions"]["size"] > 0
     env.close()
+
+
+def test_danger_prior_sets_where_d_starts_and_0_5_is_the_old_init() -> None:
+    obs = jax.random.normal(jax.random.PRNGKey(5), (512, 4))
+    act = jax.random.uniform(jax.random.PRNGKey(6), (512, 2), minval=-1, maxval=1)
+    mean = {}
+    for prior in (0.5, 0.01):
+        sc = SurvivalConfig(danger="td", danger_prior=prior)
+        model = td.make(sc, 4, 2, lambda actor, o: jnp.zeros((o.shape[0], 2)))
+        st = model.init(jax.random.PRNGKey(0))
+        np.testing.assert_array_equal(np.asarray(st.params), np.asarray(st.target))
+        mean[prior] = float(jnp.median(model.predict(st.params, obs, act)))
+        if prior == 0.5:  # the init as it was before the option: the flat net's own
+            from sorl.survival.danger import flat_net
+
+            plain = flat_net(sc.hidden, 4, 2).init(jax.random.PRNGKey(0))
+            np.testing.assert_array_equal(np.asarray(st.params), np.asarray(plain))
+    assert 0.3 < mean[0.5] < 0.7 and mean[0.01] < 0.05
+
+
+def test_a_termination_named_in_not_failures_is_no_failure_for_d() -> None:
+    """TORCS's "stuck" ends the episode for the base algorithm, but D neither learns it as a
+    failure nor counts it toward opening the gate."""
+    env = gym.make("InvertedPendulum-v5")
+    for excused in ((), ("stuck",)):
+        sv = {**SMALL["survival"], "not_failures": list(excused), "min_terminations": 1}
+        agent = sorl.make_agent("so-ddpg", env, seed=0, warmup_steps=5,
+                                **{**SMALL, "survival": sv})  # fmt: skip
+        obs, _ = env.reset(seed=0)
+        agent.begin_episode()
+        for t in range(3):
+            act = agent.explore(obs)
+            nxt, r, _, _, _ = env.step(agent.to_env(act.action))
+            agent.observe(obs, act, float(r), np.asarray(nxt, np.float32), t == 2, False)
+            obs = np.asarray(nxt, np.float32)
+        agent.end_episode(True, False, {"termination": "stuck"})
+        tr = agent.layer.transitions
+        assert tr.size == 3
+        assert tr.done[2] == (0.0 if excused else 1.0)
+        assert agent.layer.terminations == (0 if excused else 1)
+    env.close()

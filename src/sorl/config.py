@@ -91,6 +91,14 @@ class SurvivalConfig:
     """td: the policy D's target follows from s': task (the base algorithm's deterministic
     policy) or gated (the layer as it acts: the recovery actor where D_target of the task's
     action passes the threshold; needs avoid = recovery and gate = threshold)."""
+    danger_prior: float = 0.5
+    """td: D's output before it has learned (its last bias is logit(danger_prior)); 0.5 is an
+    untrained sigmoid's. A TD critic contracts toward a safe state's ~0 by (1 - gamma_danger)
+    per sweep, so with 0.99 a start of 0.5 is still ~0.4 after thousands of updates."""
+    not_failures: tuple[str, ...] = ()
+    """Early terminations that are not failures for D: those whose info["termination"] is one
+    of these (TORCS: "stuck"; a car that stops has not crashed). The base algorithm still sees
+    the episode end; D is neither taught them nor scored on them."""
     danger_tau: float = 0.005
     """td: update rate of D's target network per update of D (Polyak), in (0, 1]."""
     failure_fraction: float = 0.0
@@ -404,6 +412,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     if sv.danger_policy == "gated" and (sv.avoid != "recovery" or sv.gate != "threshold"):
         raise ConfigError("survival.danger_policy = gated follows the recovery actor past the "
                           "threshold: set survival.avoid = recovery and survival.gate = threshold")
+    if not 0 < sv.danger_prior < 1:
+        raise ConfigError(f"survival.danger_prior must be in (0, 1), got {sv.danger_prior}")
     if not 0 < sv.danger_tau <= 1:
         raise ConfigError(f"survival.danger_tau must be in (0, 1], got {sv.danger_tau}")
     if sv.pretrain_steps < 0 or sv.pretrain_episodes < 1:

@@ -319,6 +319,10 @@ class SurvivalLayer(Layer):
     def end_episode(self, terminated: bool, truncated: bool,
                     info: dict[str, Any]) -> dict[str, Any]:  # fmt: skip
         failed = bool(info.get("sim_failure"))
+        if terminated and info.get("termination") in self.sc.not_failures:
+            terminated = False  # for D only: not a failure (survival.not_failures)
+            if self.td and self.transitions.size:  # the episode's last transition
+                self.transitions.done[(self.transitions.ptr - 1) % self.transitions.capacity] = 0
         labelled = self._label(terminated, truncated, failed)
         if self._ep_signal:
             d, fired = zip(*self._ep_signal, strict=True)

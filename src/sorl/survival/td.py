@@ -59,8 +59,16 @@ def make(cfg: SurvivalConfig, obs_dim: int, act_dim: int,
     tx = optax.adam(cfg.lr)
     gamma, tau, thr = cfg.gamma_danger, cfg.danger_tau, cfg.threshold
 
+    prior = float(cfg.danger_prior)
+
     def init(key: jax.Array) -> TDState:
         theta = fn.init(key)
+        if prior != 0.5:  # 0.5: the untrained sigmoid's, the init as it always was
+            tree = fn.unflatten(theta)
+            last = sorted(tree["params"])[-1]  # flax names Dense_0 ... Dense_k in order
+            bias = jnp.full_like(tree["params"][last]["bias"], jnp.log(prior / (1 - prior)))
+            tree = {"params": {**tree["params"], last: {**tree["params"][last], "bias": bias}}}
+            theta = fn.flatten(tree)
         return TDState(theta, jnp.array(theta), tx.init(theta))
 
     def predict(theta: jax.Array, obs: jax.Array, act: jax.Array) -> jax.Array:

@@ -80,7 +80,7 @@ _ADDED_BOOKKEEPING = (
 #: defaults.
 _ADDED_SINCE_PLANS = tuple(("survival", k, v) for k, v in (
     ("danger", "labels"), ("gamma_danger", 0.99), ("danger_tau", 0.005),
-    ("danger_policy", "task"),
+    ("danger_policy", "task"), ("danger_prior", 0.5), ("not_failures", []),
     ("failure_fraction", 0.0), ("recovery_hidden", [64, 64]), ("recovery_lr", 1e-3),
     ("pretrain", ""), ("pretrain_steps", 0), ("pretrain_policy", "random"),
     ("pretrain_episodes", 50),
