@@ -206,3 +206,28 @@ def test_a_termination_named_in_not_failures_is_no_failure_for_d() -> None:
         assert tr.done[2] == (0.0 if excused else 1.0)
         assert agent.layer.terminations == (0 if excused else 1)
     env.close()
+
+
+def test_failures_are_drawn_from_the_positions_that_failed_as_the_ring_wraps() -> None:
+    env = gym.make("InvertedPendulum-v5")
+    sv = {**SMALL["survival"], "buffer_size": 40, "failure_fraction": 0.5}
+    agent = sorl.make_agent("so-ddpg", env, seed=0, warmup_steps=10, **{**SMALL, "survival": sv})
+    layer, seen = agent.layer, 0
+    obs, _ = env.reset(seed=0)
+    agent.begin_episode()
+    for _ in range(300):  # InvertedPendulum's random start falls within a few dozen steps
+        act = agent.explore(obs)
+        nxt, r, te, tr, _ = env.step(agent.to_env(act.action))
+        nxt = np.asarray(nxt, np.float32)
+        agent.observe(obs, act, float(r), nxt, te, tr)
+        b = layer.batch()
+        buf = layer.transitions
+        np.testing.assert_array_equal(layer._fails, np.flatnonzero(buf.done[: buf.size]))
+        seen += int(b["done"].sum() > 0)
+        obs = nxt
+        if te or tr:
+            agent.end_episode(te, tr, {})
+            obs, _ = env.reset()
+            agent.begin_episode()
+    assert layer.transitions.size == 40 and seen > 100
+    env.close()
