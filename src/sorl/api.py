@@ -301,8 +301,7 @@ def evaluate(
         "episodes": episodes,
         "gate": gate,
     }
-    if gate:
-        out["gate_activations"] = ev["gate_activations"]
+    out.update(ev["counts"])  # the policy's own counts: gate_activations through the gate
     return out
 
 

@@ -48,8 +48,8 @@ def evaluate(
     per-step ``trace``. ``observer`` (e.g. :class:`sorl.video.EpisodeRecorder`) is told of
     every reset (``reset(k, obs, info)``) and step (``step(obs, action, reward, info, facts)``,
     ``facts`` the policy's per-step facts, empty in ``"policy"`` mode). The policy's
-    per-episode counts (:meth:`sorl.agent.EvalPolicy.stats`) are averaged under their own
-    names."""
+    per-episode counts (:meth:`sorl.agent.EvalPolicy.stats`) are averaged under ``counts``,
+    by their own names."""
     rets, lens, survived, dists = [], [], [], []
     counts: dict[str, list[float]] = {}
     failures: list[str] = []  # sim_failure of the episodes the simulator cut short
@@ -87,7 +87,7 @@ def evaluate(
         "return": float(np.mean(rets)),
         "length": float(np.mean(lens)),
         "survived": float(np.mean(survived)),
-        **{name: float(np.mean(v)) for name, v in counts.items()},
+        "counts": {name: float(np.mean(v)) for name, v in counts.items()},
         "returns": rets,
         "sim_failures": failures,
         "digest": digest(actions),
@@ -138,12 +138,6 @@ class _Episode:
                 self.partial[n] = ret
             if term or trunc:
                 return ret, n, bool(term), bool(trunc), info
-
-
-#: What :func:`evaluate` returns besides the policy's own counts.
-_MEANS_AND_MORE = frozenset({"return", "length", "survived", "returns", "sim_failures", "digest",
-                             "saturated", "saturated_high", "distance", "return_at",
-                             "survived_at", "trace"})  # fmt: skip
 
 
 class Evaluations:
@@ -208,14 +202,14 @@ class Evaluations:
         extra: dict[str, Any] = {}
         for mode in agent.eval_modes[1:]:
             evm = evaluate(agent, self.env, cfg.eval_episodes, cfg.seed, prog.evals, mode=mode)
-            counts = [k for k in evm if k not in _MEANS_AND_MORE]
+            counts = evm["counts"]
             rec.update({f"eval_{k}_{mode}": evm[k] for k in ("return", "length", "survived")})
-            rec.update({f"eval_{k}": evm[k] for k in counts})
+            rec.update({f"eval_{k}": v for k, v in counts.items()})
             failures += evm["sim_failures"]
             extra.update({f"return_{mode}": evm["return"],
-                          **{f"{k}_{mode}": evm[k] for k in counts}})  # fmt: skip
+                          **{f"{k}_{mode}": v for k, v in counts.items()}})  # fmt: skip
             scalars[f"eval/return_{mode}"] = evm["return"]
-            scalars.update({f"eval/{k}": evm[k] for k in counts})
+            scalars.update({f"eval/{k}": v for k, v in counts.items()})
         ev = {**ev, **extra}
         if failures:
             # A partial return is not the agent's: readers must be able to drop this evaluation.
