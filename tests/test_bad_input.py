@@ -139,3 +139,26 @@ def test_resume_api_refuses_occupied_dir(tmp_path, pendulum):
     sorl.train(agent, pendulum, steps=60, run_dir=tmp_path / "r", progress=False)
     with pytest.raises(ResumeError):
         sorl.train(agent, pendulum, steps=60, run_dir=tmp_path / "r", progress=False)
+
+
+def test_a_checkpoint_of_other_network_sizes_is_refused_in_one_line() -> None:
+    """Same number of leaves, other shapes (a wider hidden layer): refused, naming the fix,
+    for the base algorithm's networks and for the survival layer's."""
+    import gymnasium as gym
+
+    import sorl
+    from sorl.errors import CheckpointError
+
+    env = gym.make("InvertedPendulum-v5")
+    small = {"ddpg": {"actor_hidden": [16, 16], "critic_hidden": [16, 16]},
+             "survival": {"hidden": [8, 8], "danger": "td"}}  # fmt: skip
+    saved = sorl.make_agent("so-ddpg", env, seed=0, **small).state_dict()
+    wide_base = {**small, "ddpg": {"actor_hidden": [16, 32], "critic_hidden": [16, 16]}}
+    wide_d = {**small, "survival": {"hidden": [8, 16], "danger": "td"}}
+    for settings, says in ((wide_base, "network shapes differ"),
+                           (wide_d, "survival-layer state differs")):  # fmt: skip
+        other = sorl.make_agent("so-ddpg", env, seed=0, **settings)
+        with pytest.raises(CheckpointError, match=says) as e:
+            other.load_state_dict(saved)
+        assert "\n" not in str(e.value) and "use the config" in str(e.value)
+    env.close()

@@ -18,6 +18,7 @@ import numpy as np
 
 from sorl import seeds
 from sorl.algorithms import Algorithm
+from sorl.checkpoint import restore_tree
 from sorl.config import TrainConfig, validate
 from sorl.errors import CheckpointError, ConfigError, EnvError
 from sorl.layer import Act, Layer
@@ -363,14 +364,9 @@ class Agent:
                 f"checkpoint is for {d['algo']}, not {self.cfg.algo}; "
                 f"load it with --algo {d['algo']}"
             )
-        treedef = jax.tree.structure(self.carry.base)
-        leaves = jax.tree.leaves(d["state"])
-        if len(leaves) != treedef.num_leaves:
-            raise CheckpointError(
-                "checkpoint network shapes differ from the config; "
-                "use the config the checkpoint was written with"
-            )
-        base = jax.tree.unflatten(treedef, [jnp.asarray(x) for x in leaves])
+        base = restore_tree(d["state"], self.carry.base,
+                            "checkpoint network shapes differ from the config; "
+                            "use the config the checkpoint was written with")  # fmt: skip
         lstate, lkey = self.carry.layer, self._lkey
         if self.layer.name:
             lstate, lkey = self.layer.load_state_dict(d[self.layer.name], self.carry.layer)

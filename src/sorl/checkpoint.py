@@ -69,6 +69,20 @@ class _Unpickler(pickle.Unpickler):
         return super().find_class(module, name)
 
 
+def restore_tree(saved: Any, like: Any, fix: str) -> Any:
+    """A checkpoint's pytree ``saved`` in ``like``'s structure, as device arrays; a
+    :class:`CheckpointError` ending in ``fix`` when its leaves' count or shapes differ."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    leaves, treedef = jax.tree.leaves(saved), jax.tree.structure(like)
+    if len(leaves) != treedef.num_leaves or any(
+            np.shape(x) != np.shape(y) for x, y in zip(leaves, jax.tree.leaves(like), strict=True)):
+        raise CheckpointError(fix)
+    return jax.tree.unflatten(treedef, [jnp.asarray(x) for x in leaves])
+
+
 def load(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if path.is_dir():

@@ -24,6 +24,7 @@ import numpy as np
 
 from sorl import seeds
 from sorl.algorithms import Algorithm
+from sorl.checkpoint import restore_tree
 from sorl.config import TrainConfig
 from sorl.errors import CheckpointError
 from sorl.layer import Act, Host, Layer
@@ -401,7 +402,10 @@ class SurvivalLayer(Layer):
 
     def load_state_dict(self, s: Mapping[str, Any], like: Any) -> tuple[Any, Any]:
         if self.td or self.recovery is not None:
-            dstate = _restore_tree(s["dstate"], like)
+            dstate = restore_tree(s["dstate"], like,
+                                  "checkpoint's survival-layer state differs from the config "
+                                  "(survival.danger, avoid or sizes); use the config it was "
+                                  "written with")  # fmt: skip
         else:
             dstate = danger.restore(s["dstate"], like)
         if self.td:
@@ -421,17 +425,6 @@ class SurvivalLayer(Layer):
         self._scored = [scoring.EpisodeSignal(d, f, e) for d, f, e in s.get("scored", [])]
         self._dloss = None if s["dloss"] is None else jnp.asarray(s["dloss"], jnp.float32)
         return dstate, jnp.asarray(s["dkey"])
-
-
-def _restore_tree(saved: Any, like: Any) -> Any:
-    """A checkpoint's layer state as ``like``'s structure (a TD critic, a recovery actor)."""
-    leaves, treedef = jax.tree.leaves(saved), jax.tree.structure(like)
-    if len(leaves) != treedef.num_leaves or any(
-            np.shape(x) != np.shape(y) for x, y in zip(leaves, jax.tree.leaves(like), strict=True)):
-        raise CheckpointError("checkpoint's survival-layer state differs from the config "
-                              "(survival.danger, avoid or sizes); use the config it was written "
-                              "with")  # fmt: skip
-    return jax.tree.unflatten(treedef, [jnp.asarray(x) for x in leaves])
 
 
 __all__ = ["DANGER_EVAL_KEYS", "GatedPolicy", "SurvivalLayer"]
