@@ -26,3 +26,33 @@ def test_danger_rises_before_terminations_and_gate_fires(tmp_path, pendulum):
     assert np.mean(tail > head) > 0.8
     assert sum(e["gate_activations"] for e in eps) > 0
     assert all(e["mean_danger"] is None or 0 <= e["mean_danger"] <= 1 for e in eps)
+
+
+def test_an_early_end_logs_how_long_before_it_the_alarm_came() -> None:
+    """danger_lead_steps: steps from the alarm's onset to the early end (0: not warned); none
+    for an episode that did not end early; the progress line says it."""
+    import gymnasium as gym
+
+    import sorl
+
+    env = gym.make("InvertedPendulum-v5")
+    agent = sorl.make_agent("so-ddpg", env, seed=0, warmup_steps=5, gate="threshold",
+                            threshold=0.0, ddpg={"actor_hidden": [8], "critic_hidden": [8]},
+                            survival={"hidden": [8], "min_terminations": 0,
+                                      "gate_on": "proposed"})  # fmt: skip
+    for fire, want in ((True, 4), (False, 0)):
+        agent.layer.sc.threshold = 0.0 if fire else 2.0  # every step fires / none does
+        obs, _ = env.reset(seed=0)
+        agent.begin_episode()
+        for t in range(4):
+            act = agent.explore(obs)
+            nxt, r, _, _, _ = env.step(agent.to_env(act.action))
+            agent.observe(obs, act, float(r), np.asarray(nxt, np.float32), t == 3, False)
+            obs = np.asarray(nxt, np.float32)
+        stats = agent.end_episode(True, False, {})
+        assert stats["danger_lead_steps"] == want
+        line = " ".join(agent.layer.status(stats, {}, short=False))
+        assert ("crash warned 4 steps ahead" if fire else "crash not warned") in line
+    agent.begin_episode()
+    assert agent.end_episode(False, True, {})["danger_lead_steps"] is None
+    env.close()

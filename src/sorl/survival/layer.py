@@ -333,12 +333,15 @@ class SurvivalLayer(Layer):
                 self.transitions.done[(self.transitions.ptr - 1) % self.transitions.capacity] = 0
                 self._fails = None
         labelled = self._label(terminated, truncated, failed)
+        lead = None
         if self._ep_signal:
             d, fired = zip(*self._ep_signal, strict=True)
-            self._scored.append(scoring.EpisodeSignal(
-                np.asarray(d, np.float64), np.asarray(fired, bool),
-                bool(terminated and not failed)))  # fmt: skip
+            sig = scoring.EpisodeSignal(np.asarray(d, np.float64), np.asarray(fired, bool),
+                                        bool(terminated and not failed))  # fmt: skip
+            self._scored.append(sig)
             self._ep_signal = []
+            if sig.early:  # how long before this crash the gate's alarm came on (0: missed)
+                lead = (scoring.lead(sig.fired, sig.n) or {}).get("lead_steps")
         head, tail = _head_tail(self._ep_d)
         stats = {
             "gate_activations": int(self._ep_fired),
@@ -348,6 +351,7 @@ class SurvivalLayer(Layer):
             "max_danger": float(np.max(self._ep_d)) if self._ep_d else None,
             "labelled": labelled,
             "danger_loss": float(self._dloss) if self._dloss is not None else None,
+            "danger_lead_steps": lead,
         }
         self._ep_obs, self._ep_act = [], []
         return stats
@@ -374,7 +378,12 @@ class SurvivalLayer(Layer):
         total, eps = int(totals.get("gate_total", 0)), int(totals.get("gate_episodes", 0))
         gate = (f"gate {fired} ({total})" if short
                 else f"gate {fired} (total {total} in {eps} episodes)")  # fmt: skip
-        return [gate, ("D " if short else "danger ") + ("-" if d is None else f"{d:.3f}")]
+        out = [gate, ("D " if short else "danger ") + ("-" if d is None else f"{d:.3f}")]
+        lead = rec.get("danger_lead_steps")
+        if lead is not None:  # the episode crashed: did the alarm come before it?
+            out.append(("missed" if short else "crash not warned") if not lead else
+                       (f"warned {lead}" if short else f"crash warned {lead} steps ahead"))
+        return out
 
     def since_eval(self) -> dict[str, Any]:
         """D scored as a predictor (:func:`sorl.survival.scoring.score`) on the training
