@@ -60,3 +60,21 @@ def test_a_checkpoint_of_the_earlier_form_loads() -> None:
     back = ReplayBuffer(64, 5, 3)
     back.load_state_dict(old)
     _same(buf, back)
+
+
+@pytest.mark.parametrize(("start", "n"), [(0, 3), (5, 4), (2, 7), (0, 19)])
+def test_extend_is_add_row_by_row_as_the_ring_wraps(start: int, n: int) -> None:
+    rng = np.random.default_rng(start + n)
+    a, b = ReplayBuffer(7, 2, 1), ReplayBuffer(7, 2, 1)
+    for buf in (a, b):  # the same history before the extend
+        for i in range(start):
+            buf.add(np.full(2, -i, np.float32), np.zeros(1), 0.0, np.zeros(2), False)
+    rows = (rng.normal(size=(n, 2)).astype(np.float32), rng.normal(size=(n, 1)).astype(np.float32),
+            rng.normal(size=n).astype(np.float32), rng.normal(size=(n, 2)).astype(np.float32),
+            rng.random(n) < 0.3)  # fmt: skip
+    for i in range(n):
+        a.add(rows[0][i], rows[1][i], float(rows[2][i]), rows[3][i], bool(rows[4][i]))
+    b.extend(*rows)
+    assert (a.ptr, a.size) == (b.ptr, b.size)
+    for f in ("obs", "act", "rew", "next_obs", "done"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f))

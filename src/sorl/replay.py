@@ -35,6 +35,22 @@ class ReplayBuffer:
         self.ptr = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
+    def extend(self, obs: np.ndarray, act: np.ndarray, rew: np.ndarray, next_obs: np.ndarray,
+               done: np.ndarray) -> None:  # fmt: skip
+        """``add`` of each row in order, in a copy per field (a dataset of 100k transitions)."""
+        n = len(obs)
+        if n > self.capacity:  # only the last ``capacity`` rows would survive the adds
+            self.ptr = (self.ptr + n - self.capacity) % self.capacity
+            self.size = min(self.size + n - self.capacity, self.capacity)
+            obs, act, rew, next_obs, done = (x[n - self.capacity:]
+                                             for x in (obs, act, rew, next_obs, done))  # fmt: skip
+            n = self.capacity
+        idx = (self.ptr + np.arange(n)) % self.capacity
+        self.obs[idx], self.act[idx], self.rew[idx] = obs, act, rew
+        self.next_obs[idx], self.done[idx] = next_obs, np.asarray(done, np.float32)
+        self.ptr = (self.ptr + n) % self.capacity
+        self.size = min(self.size + n, self.capacity)
+
     def sample_indices(self, rng: np.random.Generator, n: int) -> np.ndarray:
         return rng.integers(0, self.size, size=n)
 

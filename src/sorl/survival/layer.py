@@ -163,8 +163,8 @@ class SurvivalLayer(Layer):
         """A dataset's transitions as D's data, its early ends counted toward the gate."""
         self.terminations += t.failures
         if self.td:
-            for i in range(len(t.fail)):
-                self.transitions.add(t.obs[i], t.act[i], 0.0, t.next_obs[i], bool(t.fail[i]))
+            self.transitions.extend(t.obs, t.act, np.zeros(len(t.fail), np.float32),
+                                    t.next_obs, t.fail > 0)  # fmt: skip
             self._fails = None
             return
         ends = np.cumsum(t.lengths)
