@@ -20,6 +20,7 @@ _terminated = False
 _depth = 0  # atomic blocks open
 _pending = False  # a stop came inside one
 _stopping = False  # a stop has been raised or is pending: a forwarded one is then a duplicate
+_undelivered = False  # a stop has come since this run began: check() raises it (again)
 
 #: The signal a driver (``sorl reproduce``) sends its workers to stop them: a worker that is
 #: already stopping (its own Ctrl-C from the terminal) ignores it, where a second SIGINT or
@@ -43,11 +44,20 @@ def exit_status() -> int:
 
 
 def check() -> None:
-    """Raise KeyboardInterrupt if SIGTERM has come. Loops call it at their safe points: the
-    handler's own exception is lost when the signal lands in a finaliser or a garbage-collector
-    callback (JAX has one), which report and swallow it."""
-    if _terminated:
+    """Raise KeyboardInterrupt if a stop has come (SIGTERM, Ctrl-C or a driver's forwarded
+    stop, once handlers are installed). Loops call it at their safe points: the handler's own
+    exception is lost when the signal lands in a finaliser or a garbage-collector callback (JAX
+    has one), which report and swallow it (seen: a grid worker stopped during pretraining
+    trained its run on to the end)."""
+    if _terminated or _undelivered:
         raise KeyboardInterrupt
+
+
+def begin() -> None:
+    """A run's start: a Ctrl-C or forwarded stop that came before it was handled by what ran
+    before (an earlier run in this process), so :func:`check` forgets it."""
+    global _undelivered
+    _undelivered = False
 
 
 @contextlib.contextmanager
@@ -69,8 +79,8 @@ def atomic() -> Iterator[None]:
 
 
 def _stop() -> None:
-    global _pending, _stopping
-    _stopping = True
+    global _pending, _stopping, _undelivered
+    _stopping = _undelivered = True
     if _depth and not _pending:
         _pending = True
         return
@@ -107,7 +117,7 @@ def sigterm_as_interrupt(*, sigint_even_if_ignored: bool = False,
     background job (``cmd &``): ``kill -INT`` then stops this process too (a terminal's Ctrl-C
     reaches only the foreground job). ``forwarded`` (a grid's worker): :data:`STOP_SIGNAL`
     stops it as well, and a SIGINT or STOP_SIGNAL while it is stopping already is ignored."""
-    global _terminated, _pending, _stopping
+    global _terminated, _pending, _stopping, _undelivered
     if threading.current_thread() is not threading.main_thread():
         return
     current = signal.getsignal(signal.SIGINT)
@@ -119,7 +129,7 @@ def sigterm_as_interrupt(*, sigint_even_if_ignored: bool = False,
         signal.signal(signal.SIGINT, _forwarded if forwarded else _interrupt)
     if forwarded:
         signal.signal(STOP_SIGNAL, _forwarded)
-    _stopping = False
+    _stopping = _undelivered = False
     if signal.getsignal(signal.SIGTERM) is signal.SIG_IGN:
         return
     _terminated = _pending = False

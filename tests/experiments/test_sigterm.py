@@ -236,3 +236,23 @@ def test_ctrl_c_during_updates_checkpoints_a_consistent_agent(tmp_path: Path) ->
     r = subprocess.run([*CMD, "train", "--resume", str(rd), "--steps", str(ck["progress"]["step"]
                         + 50)], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
+
+
+def test_a_stop_swallowed_where_it_landed_is_raised_at_the_next_safe_point(
+        stop_handlers: None) -> None:  # fmt: skip
+    """A signal that lands in a garbage-collector callback or a finaliser has its exception
+    reported and dropped (seen: a grid worker stopped during pretraining trained on): the
+    loops' check() raises it again; a new run forgets a stop that an earlier one handled."""
+    from sorl import interrupt
+
+    interrupt.check()  # no stop yet
+    try:
+        signal.raise_signal(signal.SIGINT)
+    except KeyboardInterrupt:
+        pass  # as a gc callback drops it
+    with pytest.raises(KeyboardInterrupt):
+        interrupt.check()
+    with pytest.raises(KeyboardInterrupt):
+        interrupt.check()  # until a run begins
+    interrupt.begin()
+    interrupt.check()

@@ -41,6 +41,7 @@ def run(
     With ``resume`` the run directory's latest checkpoint is loaded first; the logs are cut back
     to it, so a killed and resumed run writes the same episodes as one never stopped.
     """
+    interrupt.begin()
     cfg = agent.cfg
     rd = Path(run_dir)
     episodes_log, evals_log = JsonLines(rd / records.EPISODES), JsonLines(rd / records.EVALS)
