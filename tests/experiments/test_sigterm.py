@@ -246,10 +246,8 @@ def test_a_stop_swallowed_where_it_landed_is_raised_at_the_next_safe_point(
     from sorl import interrupt
 
     interrupt.check()  # no stop yet
-    try:
+    with contextlib.suppress(KeyboardInterrupt):  # as a gc callback drops it
         signal.raise_signal(signal.SIGINT)
-    except KeyboardInterrupt:
-        pass  # as a gc callback drops it
     with pytest.raises(KeyboardInterrupt):
         interrupt.check()
     with pytest.raises(KeyboardInterrupt):
