@@ -65,7 +65,9 @@ def make(cfg: SurvivalConfig, obs_dim: int, act_dim: int,
         theta = fn.init(key)
         if prior != 0.5:  # 0.5: the untrained sigmoid's, the init as it always was
             tree = fn.unflatten(theta)
-            last = sorted(tree["params"])[-1]  # flax names Dense_0 ... Dense_k in order
+            # flax names the layers Dense_0 ... Dense_k: the last by number (Dense_10 sorts
+            # before Dense_2 as text)
+            last = max(tree["params"], key=lambda name: int(name.rsplit("_", 1)[1]))
             bias = jnp.full_like(tree["params"][last]["bias"], jnp.log(prior / (1 - prior)))
             tree = {"params": {**tree["params"], last: {**tree["params"][last], "bias": bias}}}
             theta = fn.flatten(tree)
