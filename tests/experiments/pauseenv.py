@@ -1,8 +1,9 @@
 """``PausingPendulum-v0``: InvertedPendulum-v5 (40 steps) whose ``pause_at``-th reset sleeps
 until the Unix time in ``$SORL_TEST_PAUSE_UNTIL`` (when set), so that a time budget runs out
 while a run is in flight, mid-run, whatever the worker's start-up took; or, with
-``$SORL_TEST_PAUSE_FILE`` naming a file that exists, writes ``FILE.at`` (``$SORL_TEST_NODE``:
-which Ray node pauses) and sleeps until the file is gone. Made with
+``$SORL_TEST_PAUSE_FILE`` naming a file that exists, writes ``FILE.at`` ("NODE PID":
+``$SORL_TEST_NODE``, which Ray node pauses, and the pausing process) atomically and sleeps
+until the file is gone. Made with
 ``gym.make("tests.experiments.pauseenv:PausingPendulum-v0")``."""
 
 from __future__ import annotations
@@ -29,8 +30,9 @@ class PausingPendulum(gym.Wrapper):
             time.sleep(until - time.time())
         hold = os.environ.get(FILE_VAR)
         if self.resets == self.pause_at and hold and os.path.exists(hold):
-            with open(hold + ".at", "w") as f:
-                f.write(os.environ.get("SORL_TEST_NODE", ""))
+            with open(hold + ".at.tmp", "w") as f:
+                f.write(f"{os.environ.get('SORL_TEST_NODE', '')} {os.getpid()}")
+            os.replace(hold + ".at.tmp", hold + ".at")
             while os.path.exists(hold):
                 time.sleep(0.05)
         return self.env.reset(**kw)

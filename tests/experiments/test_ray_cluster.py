@@ -13,10 +13,13 @@ sends the run's files, checkpoints included, to the driver).
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import json
+import os
 import signal
 import subprocess
+import time
 from pathlib import Path
 from typing import Any
 
@@ -129,10 +132,11 @@ def _paused(cluster: Nodes) -> str:
     return at.read_text() if at.exists() else ""
 
 
-def _one_run_paused(cluster: Nodes, res: Path, p: subprocess.Popen) -> tuple[str, Path]:
+def _one_run_paused(cluster: Nodes, res: Path, p: subprocess.Popen,
+                    ) -> tuple[str, int, Path]:  # fmt: skip
     """Wait until the first run pauses (2 episodes in, in the evaluation after them) and a
     checkpoint of it is in the driver's results dir (the one after its first episode; a run on
-    B sends it within seconds); its node's name and run dir."""
+    B sends it within seconds); its node's name, the paused worker's pid, and its run dir."""
     _wait_for(lambda: _paused(cluster) != "", p, 300, "a paused run")
 
     def there() -> list[Path]:
@@ -140,7 +144,16 @@ def _one_run_paused(cluster: Nodes, res: Path, p: subprocess.Popen) -> tuple[str
                 and checkpoint.load(d)["progress"]["episode"] >= 1]
     _wait_for(there, p, 60, "its checkpoint on the driver")
     (rd,) = there()
-    return _paused(cluster), rd
+    name, pid = _paused(cluster).split()
+    return name, int(pid), rd
+
+
+def _gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    return False
 
 
 def _paused_grid(cluster: Nodes, tmp_path: Path) -> tuple[Path, list[str]]:
@@ -158,9 +171,17 @@ def test_a_run_whose_node_dies_is_retried_elsewhere_from_its_checkpoint(
 ) -> None:
     res, args = _paused_grid(cluster, tmp_path)
     with _session(args) as p:
-        name, rd = _one_run_paused(cluster, res, p)
+        name, pid, rd = _one_run_paused(cluster, res, p)
         before = read_jsonl(rd / "episodes.jsonl")
         cluster.cluster.remove_node(cluster.nodes.pop(name), allow_graceful=False)
+        # A dead node's processes are dead: without this wait the paused worker, released
+        # before its raylet's death reached it, finished its last 4 episodes (under a second)
+        # and the run ended without a retry (seen once in CI).
+        end = time.monotonic() + 30
+        while not _gone(pid) and time.monotonic() < end:
+            time.sleep(0.1)
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
         cluster.hold.unlink()
         err = p.communicate(timeout=600)[1]
     Path(str(cluster.hold) + ".at").unlink()
@@ -181,7 +202,7 @@ def test_sigterm_to_the_driver_then_the_same_command_completes_the_grid(
 ) -> None:
     res, args = _paused_grid(cluster, tmp_path)
     with _session(args) as p:
-        _, rd = _one_run_paused(cluster, res, p)
+        _, _, rd = _one_run_paused(cluster, res, p)
         p.send_signal(signal.SIGTERM)
         err = p.communicate(timeout=300)[1]
     cluster.hold.unlink()
