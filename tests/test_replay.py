@@ -78,3 +78,28 @@ def test_extend_is_add_row_by_row_as_the_ring_wraps(start: int, n: int) -> None:
     assert (a.ptr, a.size) == (b.ptr, b.size)
     for f in ("obs", "act", "rew", "next_obs", "done"):
         np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+
+
+def test_failures_follow_every_write_that_adds_removes_or_relabels_one() -> None:
+    """The cached failure slots equal a fresh scan after adds (wrapping over old failures), an
+    extend, a relabel of the newest transition and a checkpoint load."""
+    buf = ReplayBuffer(16, 2, 1)
+
+    def scan() -> list[int]:
+        return np.flatnonzero(buf.done[: buf.size]).tolist()
+
+    rng = np.random.default_rng(3)
+    for _ in range(5):  # 5 x 13 adds wrap the 16-slot ring several times
+        for _ in range(13):
+            buf.add(np.zeros(2), np.zeros(1), 0.0, np.zeros(2), bool(rng.random() < 0.3))
+            assert buf.failures().tolist() == scan()
+    buf.extend(np.zeros((5, 2)), np.zeros((5, 1)), np.zeros(5), np.zeros((5, 2)),
+               np.array([1, 0, 0, 1, 1], bool))  # fmt: skip
+    assert buf.failures().tolist() == scan()
+    assert buf.done[(buf.ptr - 1) % 16] == 1
+    buf.relabel_last(False)
+    assert buf.done[(buf.ptr - 1) % 16] == 0 and buf.failures().tolist() == scan()
+    back = ReplayBuffer(16, 2, 1)
+    back.failures()  # an empty cache that the load must drop
+    back.load_state_dict(buf.state_dict())
+    assert back.failures().tolist() == scan()

@@ -6,6 +6,7 @@ import numpy as np
 
 import sorl
 from sorl.runlog import read_jsonl
+from tests.drive import short_episode
 
 
 def test_danger_rises_before_terminations_and_gate_fires(tmp_path, pendulum):
@@ -42,13 +43,7 @@ def test_an_early_end_logs_how_long_before_it_the_alarm_came() -> None:
                                       "gate_on": "proposed"})  # fmt: skip
     for fire, want in ((True, 4), (False, 0)):
         agent.layer.sc.threshold = 0.0 if fire else 2.0  # every step fires / none does
-        obs, _ = env.reset(seed=0)
-        agent.begin_episode()
-        for t in range(4):
-            act = agent.explore(obs)
-            nxt, r, _, _, _ = env.step(agent.to_env(act.action))
-            agent.observe(obs, act, float(r), np.asarray(nxt, np.float32), t == 3, False)
-            obs = np.asarray(nxt, np.float32)
+        short_episode(agent, env, 4)
         stats = agent.end_episode(True, False, {})
         assert stats["danger_lead_steps"] == want
         line = " ".join(agent.layer.status(stats, {}, short=False))

@@ -13,6 +13,7 @@ from sorl import checkpoint
 from sorl.config import SurvivalConfig
 from sorl.nets import Danger
 from sorl.survival import recovery, td
+from tests.drive import short_episode
 
 GAMMA = 0.5  # far from 1, so that 1, gamma and gamma^2 are far apart
 
@@ -193,13 +194,7 @@ def test_a_termination_named_in_not_failures_is_no_failure_for_d() -> None:
         sv = {**SMALL["survival"], "not_failures": list(excused), "min_terminations": 1}
         agent = sorl.make_agent("so-ddpg", env, seed=0, warmup_steps=5,
                                 **{**SMALL, "survival": sv})  # fmt: skip
-        obs, _ = env.reset(seed=0)
-        agent.begin_episode()
-        for t in range(3):
-            act = agent.explore(obs)
-            nxt, r, _, _, _ = env.step(agent.to_env(act.action))
-            agent.observe(obs, act, float(r), np.asarray(nxt, np.float32), t == 2, False)
-            obs = np.asarray(nxt, np.float32)
+        short_episode(agent, env, 3)
         agent.end_episode(True, False, {"termination": "stuck"})
         tr = agent.layer.transitions
         assert tr.size == 3
@@ -221,8 +216,8 @@ def test_failures_are_drawn_from_the_positions_that_failed_as_the_ring_wraps() -
         nxt = np.asarray(nxt, np.float32)
         agent.observe(obs, act, float(r), nxt, te, tr)
         b = layer.batch()
-        buf = layer.transitions
-        np.testing.assert_array_equal(layer._fails, np.flatnonzero(buf.done[: buf.size]))
+        if layer.transitions.done.any():  # half of D's batch (8 of 16) is failures, the rest
+            assert b["done"][:8].all()    # drawn uniformly
         seen += int(b["done"].sum() > 0)
         obs = nxt
         if te or tr:

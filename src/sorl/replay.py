@@ -25,11 +25,14 @@ class ReplayBuffer:
         self.done = np.zeros((capacity,), np.float32)
         self.ptr = 0
         self.size = 0
+        self._fails: np.ndarray | None = None  # cache of failures(): None when stale
 
     def add(
         self, obs: np.ndarray, act: np.ndarray, rew: float, next_obs: np.ndarray, done: bool
     ) -> None:
         i = self.ptr
+        if done or self.done[i]:  # a termination written or overwritten
+            self._fails = None
         self.obs[i], self.act[i], self.rew[i] = obs, act, rew
         self.next_obs[i], self.done[i] = next_obs, float(done)
         self.ptr = (i + 1) % self.capacity
@@ -50,6 +53,20 @@ class ReplayBuffer:
         self.next_obs[idx], self.done[idx] = next_obs, np.asarray(done, np.float32)
         self.ptr = (self.ptr + n) % self.capacity
         self.size = min(self.size + n, self.capacity)
+        self._fails = None
+
+    def failures(self) -> np.ndarray:
+        """Slots holding a true termination, in slot order; recomputed only after one came, went
+        or was relabelled."""
+        if self._fails is None:
+            self._fails = np.flatnonzero(self.done[: self.size])
+        return self._fails
+
+    def relabel_last(self, done: bool) -> None:
+        """Set the newest transition's ``done`` (an early end that is not a failure)."""
+        if self.size:
+            self.done[(self.ptr - 1) % self.capacity] = float(done)
+            self._fails = None
 
     def sample_indices(self, rng: np.random.Generator, n: int) -> np.ndarray:
         return rng.integers(0, self.size, size=n)
@@ -91,7 +108,7 @@ class ReplayBuffer:
 
     def load_state_dict(self, d: dict[str, Any]) -> None:
         n = int(d["size"])
-        self.ptr, self.size = int(d["ptr"]), n
+        self.ptr, self.size, self._fails = int(d["ptr"]), n, None
         for k in ("obs", "act", "rew", "done"):
             getattr(self, k)[:n] = d[k]
         if "next_obs" in d:  # a checkpoint written before next_obs_same

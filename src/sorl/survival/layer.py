@@ -113,7 +113,6 @@ class SurvivalLayer(Layer):
         self.core = core(sc, self.danger, gather, self.avoidance, self.recovery)
         self.predict = jax.jit(self.danger.predict)
         self.terminations = 0
-        self._fails: np.ndarray | None = None  # positions of D's failed transitions (td)
         self._dloss: Any = None
         self.gate = self.new_gate()
         self.act_gate: Gate | None = None  # agent.act(obs, gate=True)'s
@@ -165,7 +164,6 @@ class SurvivalLayer(Layer):
         if self.td:
             self.transitions.extend(t.obs, t.act, np.zeros(len(t.fail), np.float32),
                                     t.next_obs, t.fail > 0)  # fmt: skip
-            self._fails = None
             return
         ends = np.cumsum(t.lengths)
         for end, n in zip(ends, t.lengths, strict=True):
@@ -250,10 +248,7 @@ class SurvivalLayer(Layer):
                 terminated: bool) -> None:  # fmt: skip
         fired, d = act.facts["fired"], act.facts["danger"]
         if self.td:
-            buf = self.transitions
-            if terminated or buf.done[buf.ptr]:  # a failure written or overwritten
-                self._fails = None
-            buf.add(obs, act.action, 0.0, next_obs, terminated)
+            self.transitions.add(obs, act.action, 0.0, next_obs, terminated)
         self._ep_fired += fired
         if math.isfinite(d):  # a Python float: no NumPy call per step
             self._ep_d.append(d)
@@ -279,9 +274,7 @@ class SurvivalLayer(Layer):
         idx = buf.sample_indices(self.drng, n)
         k = round(n * self.sc.failure_fraction)
         if k:
-            if self._fails is None:  # recomputed only when a failure came or went
-                self._fails = np.flatnonzero(buf.done[: buf.size])
-            fails = self._fails
+            fails = buf.failures()
             if len(fails):
                 idx[:k] = fails[self.drng.integers(0, len(fails), k)]
         return buf.gather(idx)
@@ -329,9 +322,8 @@ class SurvivalLayer(Layer):
         failed = bool(info.get("sim_failure"))
         if terminated and info.get("termination") in self.sc.not_failures:
             terminated = False  # for D only: not a failure (survival.not_failures)
-            if self.td and self.transitions.size:  # the episode's last transition
-                self.transitions.done[(self.transitions.ptr - 1) % self.transitions.capacity] = 0
-                self._fails = None
+            if self.td:
+                self.transitions.relabel_last(False)
         labelled = self._label(terminated, truncated, failed)
         lead = None
         if self._ep_signal:
@@ -419,7 +411,6 @@ class SurvivalLayer(Layer):
             dstate = danger.restore(s["dstate"], like)
         if self.td:
             self.transitions.load_state_dict(s["transitions"])
-            self._fails = None
         else:
             self.labelled.load_state_dict(s["labelled"])
             self.drows.load(self.labelled)
