@@ -33,7 +33,7 @@ from sorl.step import StepOut
 from sorl.survival import avoid as avoidance
 from sorl.survival import danger, labels, recovery, scoring, td
 from sorl.survival.gate import Gate
-from sorl.survival.step import WithRecovery, core, rated
+from sorl.survival.step import WithRecovery, core, danger_state, rated
 
 #: What an evaluation's record holds of D's score since the last one (``danger_`` + key).
 DANGER_EVAL_KEYS = ("episodes", "early_episodes", "auroc_k10", "auroc_k50", "auroc_k150",
@@ -225,11 +225,7 @@ class SurvivalLayer(Layer):
         """D(s, a) for batches of observations and environment-unit actions."""
         obs = np.atleast_2d(np.asarray(obs, np.float32))
         a = np.atleast_2d(agent.to_norm(act))
-        return np.asarray(self.predict(self._dstate(agent.carry.layer).params, obs, a))
-
-    def _dstate(self, lstate: Any) -> Any:
-        """D's part of the layer's device state."""
-        return lstate.danger if self.recovery is not None else lstate
+        return np.asarray(self.predict(danger_state(agent.carry.layer).params, obs, a))
 
     def eval_policy(self, agent: Host, mode: str) -> Any:
         return GatedPolicy(agent, self)

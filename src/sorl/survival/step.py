@@ -30,6 +30,11 @@ class WithRecovery(NamedTuple):
     recovery: Any
 
 
+def danger_state(lstate: Any) -> Any:
+    """D's part of the layer's device state (all of it without a recovery actor)."""
+    return lstate.danger if isinstance(lstate, WithRecovery) else lstate
+
+
 def rated(v: np.ndarray, k: int) -> tuple[np.ndarray, float, float]:
     """The host's view of :func:`core`'s ratings of a ``k``-d action: (the avoidance's
     candidate, D of the previous pair, D of the proposal)."""
@@ -73,8 +78,7 @@ def core(sc: SurvivalConfig, danger: DangerModel, batch: Callable[[Any], dict[st
         return WithRecovery(ds, rs), loss
 
     def params(lstate: Any) -> Any:
-        if recovery is None:
-            return lstate.params
-        return lstate.danger.params, lstate.recovery.params
+        dparams = danger_state(lstate).params
+        return dparams if recovery is None else (dparams, lstate.recovery.params)
 
     return LayerCore(rate=rate, update=update, params=params, draws=avoidance.draws)
