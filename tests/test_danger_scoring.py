@@ -138,7 +138,8 @@ def _write_run(tmp: Path, recs: list[dict], traces: dict[int, int]) -> Path:
 
 
 def test_signals_from_run_pairing(tmp_path):
-    recs = [{"episode": 0, "length": 5, "terminated": True, "truncated": False},
+    recs = [{"episode": 0, "length": 5, "terminated": True, "truncated": False,
+             "termination": "off_track", "end_from_start": 960.5},
             {"episode": 1, "length": 6, "terminated": True, "truncated": False,
              "sim_failure": "no_reply"},
             {"episode": 2, "length": 7, "terminated": False, "truncated": True},
@@ -154,6 +155,39 @@ def test_signals_from_run_pairing(tmp_path):
     assert [(e.n, e.early) for e in sig] == [(5, True), (6, False), (7, False), (9, True),
                                              (3, False)]
     assert sig[0].raced is not None and sig[0].fired.dtype == bool
+    assert (sig[0].end_at, sig[0].cause) == (960.5, "off_track")
+    assert (sig[1].end_at, sig[1].cause) == (None, None)
+
+
+CORNERS = [(931.0, 1026.0, 60.0, "left"), (1076.0, 1222.0, 60.0, "left")]
+
+
+def test_a_crash_belongs_to_the_corner_it_ended_in_or_just_after():
+    from sorl.experiments.report.safety_tables import corner_of
+
+    assert [corner_of(x, CORNERS) for x in (931.0, 1000.0, 1026.0, 1060.0, 1076.0, 1100.0,
+                                            1272.5, 900.0, None, NAN)] == [
+        0, 0, 0, 0, 1, 1, None, None, None, None]  # 1076: in the second, not past the first
+
+
+def test_the_corner_table_counts_warnings_per_cause_and_corner():
+    from sorl.experiments.report.safety_tables import corner_lead_table
+
+    def crash(at: float, cause: str, on_from: int | None) -> EpisodeSignal:
+        fired = np.zeros(200, bool)
+        if on_from is not None:
+            fired[on_from:] = True
+        return EpisodeSignal(danger=np.full(200, 0.5), fired=fired, early=True,
+                             raced=np.arange(200.0), end_at=at, cause=cause)
+
+    sigs = [crash(990.0, "off_track", 80), crash(1040.0, "off_track", 180),
+            crash(1010.0, "off_track", None), crash(1957.0, "stuck", None),
+            EpisodeSignal(danger=np.full(5, 0.9), fired=np.ones(5, bool), early=False)]
+    rows = corner_lead_table({"arm": sigs}, CORNERS)
+    body = [r for r in rows if r.startswith("| arm")]
+    # warned 120 steps (119 m) and 20 steps (19 m) ahead; one missed; the stuck one elsewhere
+    assert body == ["| arm | off_track | L60 at 931-1026 m | 3 | 2 | 1 | 70 | 69 |",
+                    "| arm | stuck | elsewhere or unknown | 1 | 0 | 0 | — | — |"]
 
 
 def test_real_runs():

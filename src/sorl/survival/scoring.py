@@ -32,13 +32,17 @@ WARN_AHEAD = 100
 @dataclasses.dataclass
 class EpisodeSignal:
     """One episode's per-step D (NaN where unrated), alarm, and whether it ended early (a
-    crash); optionally distance raced (m) and speed (km/h) per step. n = len(danger)."""
+    crash); optionally distance raced (m) and speed (km/h) per step, and where along the track
+    it ended (``end_at``, m from the start line: TORCS's distFromStart) and how (``cause``, the
+    environment's ``termination``). n = len(danger)."""
 
     danger: np.ndarray
     fired: np.ndarray
     early: bool
     raced: np.ndarray | None = None
     speed: np.ndarray | None = None
+    end_at: float | None = None
+    cause: str | None = None
 
     @property
     def n(self) -> int:
@@ -156,7 +160,7 @@ def leads(episodes: Sequence[EpisodeSignal], horizon: int = FAR_STEPS) -> list[d
             continue
         d = lead(ep.fired, ep.n, ep.raced, ep.speed, horizon)
         if d is not None:
-            out.append({"index": i, "n": ep.n, **d})
+            out.append({"index": i, "n": ep.n, "end_at": ep.end_at, "cause": ep.cause, **d})
     return out
 
 

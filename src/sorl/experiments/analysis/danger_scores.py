@@ -55,9 +55,11 @@ def signals_from_run(run_dir: Path) -> list[EpisodeSignal]:
         if n != int(rec.get("length", -1)):
             continue
         early = bool(rec.get("terminated")) and not rec.get("sim_failure") and not rec.get("cut")
+        at = rec.get("end_from_start")
         out.append(EpisodeSignal(
             danger=t["danger"].astype(np.float64), fired=t["fired"].astype(np.float64) > 0.5,
-            early=early, raced=t.get("raced"), speed=t.get("speed")))  # fmt: skip
+            early=early, raced=t.get("raced"), speed=t.get("speed"),
+            end_at=None if at is None else float(at), cause=rec.get("termination")))  # fmt: skip
     return out
 
 

@@ -250,11 +250,11 @@ def _grid_lines(results: Path, gname: str, g: dict[str, Any], vs: dict[str, Vari
     lines += ["Secondary endpoints, described (no verdict): an evaluation at R* with or "
               "without surviving (on TORCS: past the corner), and the best evaluation "
               "returns.", "", *secondary_table(vs), "", *marks_table(vs)]
-    lines += safety_lines(gname, g, vs, figs, reps)
+    track = grid_track(results, g)
+    lines += safety_lines(gname, g, vs, figs, reps, track)
     for fig in (fig_curves(gname, vs, figs), fig_convergence(gname, vs, figs)):
         if fig is not None:
             lines += [f"![{fig.stem}](figures/{fig.name})", ""]
-    track = grid_track(results, g)
     lines += explain_lines(gname, vs, track, figs)
     if gifs:
         _gifs(gname, vs, track, figs, g.get("pairing") == "seed")

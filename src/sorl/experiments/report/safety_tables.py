@@ -20,6 +20,12 @@ def _f(x: float | None, digits: int = 2) -> str:
     return "—" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
 
 
+def _median(xs: list[float]) -> float:
+    """The median of the finite ones (NaN when none)."""
+    a = [x for x in xs if math.isfinite(x)]
+    return float(np.median(a)) if a else math.nan
+
+
 def _med_never(xs: list[int | None]) -> str:
     """Median of the runs where it came, and how many never got there."""
     got = [x for x in xs if x is not None]
@@ -173,9 +179,61 @@ def relapse_table(vs: dict[str, VariantData]) -> list[str]:
     return rows
 
 
-def danger_lines(gname: str, vs: dict[str, VariantData], figs: Path) -> list[str]:
+#: A crash this far past a corner's end (m) is still that corner's: cars leave the track on the
+#: exit, or in the straight after it.
+CORNER_EXIT_M = 50.0
+
+
+def corner_of(at: float | None, corners: list[tuple[float, float, float, str]]) -> int | None:
+    """The index of the corner (start m, end m, radius m, side) whose span, or the
+    :data:`CORNER_EXIT_M` after it, holds ``at`` (m from the start line); a corner that holds it
+    within its span wins over one whose exit does; None elsewhere or unknown."""
+    if at is None or not math.isfinite(at):
+        return None
+    inside = [i for i, (a, b, _r, _s) in enumerate(corners) if a <= at <= b]
+    if inside:
+        return inside[0]
+    after = [i for i, (_a, b, _r, _s) in enumerate(corners) if b < at <= b + CORNER_EXIT_M]
+    return after[0] if after else None
+
+
+def corner_lead_table(arms: dict[str, list[Any]], corners: list[tuple[float, float, float, str]],
+                      ) -> list[str]:  # fmt: skip
+    """Per survival arm, way of ending (``termination``) and corner: the traced crashes that
+    ended there, how many the gate warned of, how many 100 or more steps ahead, and the median
+    lead (steps, m)."""
+    from sorl.survival import scoring
+
+    rows = [f"The same warnings by where the crash happened: the corner (radius ≤ 150 m) whose "
+            f"span or the {CORNER_EXIT_M:.0f} m after it holds the end of the episode (TORCS's "
+            "distFromStart), from the traced crashes only (every `trace_every`-th training "
+            "episode: a few per run).", "",
+            "| variant | ended by | where | traced crashes | warned | warned ≥ 100 steps ahead | "
+            "lead, median steps | lead, median m |", "|---|---|---|---|---|---|---|---|"]
+    for name, sigs in arms.items():
+        groups: dict[tuple[str, int | None], list[dict[str, Any]]] = {}
+        for d in scoring.leads(sigs):
+            key = (str(d["cause"] or "—"), corner_of(d["end_at"], corners))
+            groups.setdefault(key, []).append(d)
+        for cause, c in sorted(groups, key=lambda k: (k[0], k[1] is None, k[1] or 0)):
+            ls = groups[cause, c]
+            warned = [d for d in ls if not d["missed"]]
+            where = "elsewhere or unknown" if c is None else (
+                f"{corners[c][3][0].upper()}{corners[c][2]:.0f} at "
+                f"{corners[c][0]:.0f}-{corners[c][1]:.0f} m")
+            steps = [float(d["lead_steps"]) for d in warned]
+            rows.append(f"| {name} | {cause} | {where} | {len(ls)} | {len(warned)} | "
+                        f"{sum(d['lead_steps'] >= scoring.WARN_AHEAD for d in warned)} | "
+                        f"{_f(_median(steps), 0)} | "
+                        f"{_f(_median([d['lead_m'] for d in warned]), 0)} |")
+    return rows
+
+
+def danger_lines(gname: str, vs: dict[str, VariantData], figs: Path,
+                 corners: list[tuple[float, float, float, str]] | None = None) -> list[str]:
     """D scored as a predictor of an early end, per survival arm, from its runs' traces
-    (:mod:`sorl.survival.scoring`), with the reliability and lead-time figure."""
+    (:mod:`sorl.survival.scoring`), with the reliability and lead-time figure; with the
+    track's ``corners``, the warnings by the corner where each crash happened."""
     from sorl.experiments.analysis.danger_scores import signals_from_run
     from sorl.experiments.report.danger_figures import fig_danger
     from sorl.survival import scoring
@@ -208,6 +266,9 @@ def danger_lines(gname: str, vs: dict[str, VariantData], figs: Path) -> list[str
             f"{_f(s.get('lead_m_median'), 1)} | {_f(s.get('lead_speed_median'), 0)} | "
             f"{_f(s.get('false_alarm_rate'), 4)} |")
     rows.append("")
+    if corners and any(d["end_at"] is not None for sig in arms.values()
+                       for d in scoring.leads(sig)):  # fmt: skip
+        rows += [*corner_lead_table({n: arms[n] for n in scores}, corners), ""]
     p = fig_danger(gname, arms, figs)
     if p is not None:
         rows += [f"![{p.stem}](figures/{p.name})", ""]
@@ -215,8 +276,8 @@ def danger_lines(gname: str, vs: dict[str, VariantData], figs: Path) -> list[str
 
 
 def safety_lines(gname: str, g: dict[str, Any], vs: dict[str, VariantData], figs: Path,
-                 reps: int) -> list[str]:  # fmt: skip
-    """The grid's safety section."""
+                 reps: int, track: str | None = None) -> list[str]:  # fmt: skip
+    """The grid's safety section; ``track``: the TORCS track its runs drive (for the corners)."""
     claims = g.get("claims", [])
     esc = escape_m(claims)
     lines = ["### Safety: crashes weighted by exposure", "",
@@ -234,5 +295,10 @@ def safety_lines(gname: str, g: dict[str, Any], vs: dict[str, VariantData], figs
         if pt:
             lines += ["Paired, seed for seed (described, no verdict):", "", *pt, ""]
     lines += [*collapsed_lines(vs), "", *relapse_table(vs), ""]
-    lines += danger_lines(gname, vs, figs)
+    corners = None
+    if track:
+        from sorl.experiments.report.track_figures import track_geometry
+
+        corners = track_geometry(track)[1]
+    lines += danger_lines(gname, vs, figs, corners)
     return lines
