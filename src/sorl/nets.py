@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import flax.linen as nn
 import jax
@@ -126,3 +127,13 @@ def polyak(target: object, online: object, tau: float) -> object:
 def copy_tree(tree: object) -> object:
     """A copy with fresh buffers (targets start equal to, but must not alias, the online nets)."""
     return jax.tree.map(jnp.array, tree)
+
+
+def init_actor_critic(actor: nn.Module, critic: nn.Module, actor_tx: Any, critic_tx: Any,
+                      key: jax.Array, obs_dim: int, act_dim: int) -> tuple[Any, ...]:  # fmt: skip
+    """The deterministic actor-critic start shared by DDPG and TD3: (actor, critic, their
+    targets as copies, the two optimisers' states), the key split actor first."""
+    ka, kc = jax.random.split(key)
+    o, a = jnp.zeros((1, obs_dim)), jnp.zeros((1, act_dim))
+    pa, pc = actor.init(ka, o), critic.init(kc, o, a)
+    return pa, pc, copy_tree(pa), copy_tree(pc), actor_tx.init(pa), critic_tx.init(pc)

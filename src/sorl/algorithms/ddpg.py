@@ -12,7 +12,7 @@ import optax
 
 from sorl.algorithms.base import Algorithm, Batch, Metrics, Noise, OffPolicyConfig, register
 from sorl.errors import ConfigError
-from sorl.nets import Actor, Critic, LineageCritic, copy_tree, polyak
+from sorl.nets import Actor, Critic, LineageCritic, init_actor_critic, polyak
 from sorl.noise import Gaussian, Lineage, OrnsteinUhlenbeck
 
 
@@ -104,14 +104,8 @@ def make(cfg: DDPGConfig, obs_dim: int, act_dim: int) -> Algorithm:
     critic_tx = optax.adam(cfg.critic_lr)
 
     def init(key: jax.Array) -> DDPGState:
-        ka, kc = jax.random.split(key)
-        o = jnp.zeros((1, obs_dim))
-        a = jnp.zeros((1, act_dim))
-        pa = actor.init(ka, o)
-        pc = critic.init(kc, o, a)
-        return DDPGState(
-            pa, pc, copy_tree(pa), copy_tree(pc), actor_tx.init(pa), critic_tx.init(pc)
-        )
+        return DDPGState(*init_actor_critic(actor, critic, actor_tx, critic_tx, key, obs_dim,
+                                            act_dim))  # fmt: skip
 
     def policy(params: dict, obs: jax.Array) -> jax.Array:
         return actor.apply(params, obs)

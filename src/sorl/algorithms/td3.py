@@ -13,7 +13,7 @@ import optax
 
 from sorl.algorithms.base import Algorithm, Batch, Metrics, Noise, OffPolicyConfig, register
 from sorl.errors import ConfigError
-from sorl.nets import Actor, TwinCritic, copy_tree, polyak
+from sorl.nets import Actor, TwinCritic, init_actor_critic, polyak
 from sorl.noise import Gaussian
 
 
@@ -65,20 +65,8 @@ def make(cfg: TD3Config, obs_dim: int, act_dim: int) -> Algorithm:
     critic_tx = optax.adam(cfg.critic_lr)
 
     def init(key: jax.Array) -> TD3State:
-        ka, kc = jax.random.split(key)
-        o = jnp.zeros((1, obs_dim))
-        a = jnp.zeros((1, act_dim))
-        pa = actor.init(ka, o)
-        pc = critic.init(kc, o, a)
-        return TD3State(
-            pa,
-            pc,
-            copy_tree(pa),
-            copy_tree(pc),
-            actor_tx.init(pa),
-            critic_tx.init(pc),
-            jnp.zeros((), jnp.int32),
-        )
+        return TD3State(*init_actor_critic(actor, critic, actor_tx, critic_tx, key, obs_dim,
+                                           act_dim), jnp.zeros((), jnp.int32))  # fmt: skip
 
     def policy(params: dict, obs: jax.Array) -> jax.Array:
         return actor.apply(params, obs)
