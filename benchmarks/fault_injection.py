@@ -37,6 +37,8 @@ from typing import Any
 
 from _common import write_json
 
+from sorl.envs.torcs import procs
+
 SORL = [sys.executable, "-m", "sorl.cli"]
 SMALL = ["--ddpg.actor-hidden", "64", "64", "--ddpg.critic-hidden", "64", "64",
          "--survival.hidden", "32", "32",
@@ -44,19 +46,7 @@ SMALL = ["--ddpg.actor-hidden", "64", "64", "--ddpg.critic-hidden", "64", "64",
 
 
 def _children_named(parent: int, name: str) -> list[int]:
-    out = []
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            stat = (d / "stat").read_text()
-        except OSError:
-            continue
-        fields = stat[stat.rindex(")") + 2 :].split()
-        named = stat[stat.index("(") + 1 : stat.rindex(")")] == name
-        if named and fields[0] != "Z" and int(fields[1]) == parent:
-            out.append(int(d.name))
-    return out
+    return [p.pid for p in procs.scan() if p.name == name and p.ppid == parent]
 
 
 def _torcs_with(path: str) -> list[int]:

@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from sorl import checkpoint
+from sorl.envs.torcs import procs
 from sorl.runlog import read_jsonl
 
 pytestmark = pytest.mark.torcs
@@ -53,18 +54,7 @@ algo = "ddpg"
 
 def session_pids(sid: int) -> list[int]:
     """Live processes of session ``sid`` (zombies left out)."""
-    out = []
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            stat = (d / "stat").read_text()
-        except OSError:
-            continue
-        fields = stat.rsplit(")", 1)[1].split()
-        if fields[0] != "Z" and int(fields[3]) == sid:
-            out.append(int(d.name))
-    return out
+    return [p.pid for p in procs.scan() if p.sid == sid]
 
 
 def cmdline(pid: int) -> str:

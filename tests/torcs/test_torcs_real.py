@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from sorl.envs.torcs import ENV_ID, register
+from sorl.envs.torcs import ENV_ID, procs, register
 from sorl.envs.torcs.controllers import pcontroller
 from sorl.envs.torcs.env import TorcsLaneKeepingEnv
 from sorl.envs.torcs.launcher import TorcsLauncher, TorcsLaunchError, live_processes
@@ -30,19 +30,7 @@ def torcs_pids(
     """Live (non-zombie) processes named in ``names`` (default torcs-bin) whose parent is in
     ``parents`` (default: us)."""
     parents = parents or {os.getpid()}
-    out = set()
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            stat = (d / "stat").read_text()
-        except OSError:
-            continue
-        name = stat[stat.index("(") + 1 : stat.rindex(")")]
-        fields = stat[stat.rindex(")") + 2 :].split()
-        if name in names and fields[0] != "Z" and int(fields[1]) in parents:
-            out.add(int(d.name))
-    return out
+    return {p.pid for p in procs.scan() if p.name in names and p.ppid in parents}
 
 
 def alive(pid: int) -> bool:

@@ -3,7 +3,8 @@
 :func:`spawn` starts a command in its own process group with a parent-death signal (``setpriv
 --pdeathsig KILL``: the kernel kills it if this Python process dies, even by SIGKILL) and
 registers it; :func:`kill` stops the group and reaps it; whatever is still registered at
-interpreter exit is killed then.
+interpreter exit is killed then. :func:`scan` reads every live process from ``/proc`` (the
+benchmarks and tests look for leaked simulators with it).
 """
 
 from __future__ import annotations
@@ -16,9 +17,11 @@ import shutil
 import signal
 import subprocess
 import threading
-from typing import Any
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any, NamedTuple
 
-__all__ = ["kill", "live_pids", "spawn"]
+__all__ = ["Proc", "kill", "live_pids", "scan", "spawn"]
 
 log = logging.getLogger(__name__)
 
@@ -78,3 +81,28 @@ def _kill_all() -> None:
         procs = list(_live.values())
     for p in procs:
         kill(p)
+
+
+class Proc(NamedTuple):
+    """One process: pid, name (``comm``), parent pid and session id."""
+
+    pid: int
+    name: str
+    ppid: int
+    sid: int
+
+
+def scan() -> Iterator[Proc]:
+    """Every process now alive (zombies left out); one that exits while read is skipped."""
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+        except OSError:
+            continue
+        # the name may hold spaces and parentheses: it ends at the last ")"
+        name = stat[stat.index("(") + 1 : stat.rindex(")")]
+        fields = stat[stat.rindex(")") + 2 :].split()
+        if fields[0] != "Z":
+            yield Proc(int(d.name), name, int(fields[1]), int(fields[3]))
