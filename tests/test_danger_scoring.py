@@ -215,3 +215,25 @@ def test_fig_danger(tmp_path):
     p = fig_danger("hand", {"so": [crash, tl], "base": [none]}, tmp_path)
     assert p == tmp_path / "hand-danger.png" and p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert fig_danger("none", {"base": [none]}, tmp_path) is None
+
+
+def test_operating_points_read_the_alarm_off_d_at_each_threshold():
+    # a 300-step crash whose D rises linearly from 0 (step 0) to 1 (its last step), beside a
+    # survived 300-step episode at D = 0.3 throughout: D > 0.2 warns 240 steps ahead but only
+    # within the last 150 counts (lead 150) and alarms on every far step of the survivor
+    ramp = np.linspace(0.0, 1.0, 300)
+    ramp[0] = NAN
+    eps = [EpisodeSignal(danger=ramp, fired=np.zeros(300, bool), early=True),
+           EpisodeSignal(danger=np.full(300, 0.3), fired=np.zeros(300, bool), early=False)]
+    pts = {p["tau"]: p for p in scoring.operating_points(eps, (0.2, 0.5, 0.9))}
+    assert pts[0.2]["warned"] == 1 and pts[0.2]["lead_steps_median"] == 150
+    assert pts[0.2]["warned_100"] == 1
+    # far steps: the survivor's 300 (all alarms at 0.2) and the crash's first 150 rated steps
+    # (steps 1-149 rated; D = t / 299 > 0.2 from step 60: 90 of them)
+    assert pts[0.2]["false_alarm_rate"] == pytest.approx((300 + 90) / (300 + 149))
+    t = int(np.flatnonzero(ramp > 0.5)[0])
+    assert pts[0.5]["lead_steps_median"] == 300 - t and pts[0.5]["warned_100"] == 1
+    assert pts[0.5]["false_alarm_rate"] == 0.0
+    assert pts[0.9]["lead_steps_median"] == 300 - int(np.flatnonzero(ramp > 0.9)[0]) < 100
+    assert pts[0.9]["warned_100"] == 0
+    assert eps[0].fired.sum() == 0  # the recorded alarm is left as it was

@@ -27,6 +27,8 @@ KS = (10, 50, 150)
 FAR_STEPS = 150
 #: A warning this many steps ahead (2 s at 50 steps/s) counts in ``warned_100``.
 WARN_AHEAD = 100
+#: Thresholds at which :func:`operating_points` reads an alarm off D.
+TAUS = (0.05, 0.1, 0.2, 0.4, 0.6)
 
 
 @dataclasses.dataclass
@@ -225,3 +227,30 @@ def score(episodes: Sequence[EpisodeSignal], ks: Sequence[int] = KS) -> dict[str
     out["false_alarm_rate"] = on / tot if tot else math.nan
     out["far_steps"] = FAR_STEPS
     return _json(out)
+
+
+def at_threshold(episodes: Sequence[EpisodeSignal], tau: float) -> list[EpisodeSignal]:
+    """The episodes with the alarm replaced by D > ``tau`` (off where D is NaN): what a gate on
+    D alone at that threshold would have said on the same trajectories. Counterfactual only in
+    the alarm: a gate that acted would have changed what came after."""
+    out = []
+    for e in episodes:
+        d = np.asarray(e.danger, np.float64)
+        with np.errstate(invalid="ignore"):
+            on = np.nan_to_num(d, nan=-np.inf) > tau
+        out.append(dataclasses.replace(e, fired=on))
+    return out
+
+
+def operating_points(episodes: Sequence[EpisodeSignal],
+                     taus: Sequence[float] = TAUS) -> list[dict[str, Any]]:  # fmt: skip
+    """Per threshold: ``tau`` and the alarm's figures of :func:`score` for D > tau
+    (:func:`at_threshold`): ``warned``, ``missed``, ``warned_100``, ``lead_steps_median``,
+    ``lead_m_median``, ``false_alarm_rate`` (JSON-ready)."""
+    keys = ("warned", "missed", "warned_100", "lead_steps_median", "lead_m_median",
+            "false_alarm_rate")  # fmt: skip
+    out = []
+    for tau in taus:
+        s = score(at_threshold(episodes, tau), ks=())
+        out.append({"tau": float(tau), **{k: s[k] for k in keys}})
+    return out

@@ -229,6 +229,25 @@ def corner_lead_table(arms: dict[str, list[Any]], corners: list[tuple[float, flo
     return rows
 
 
+def threshold_table(arms: dict[str, list[Any]]) -> list[str]:
+    """Per survival arm and threshold tau: the alarm D > tau read off the recorded trajectories
+    (:func:`sorl.survival.scoring.operating_points`)."""
+    from sorl.survival import scoring
+
+    rows = ["What other thresholds would have said: the alarm D > tau on the same traced "
+            "episodes (D alone, whatever the arm's gate rule; counterfactual in the alarm only: "
+            "a gate that fired would have changed what followed). Choosing a threshold trades "
+            "the crashes warned 100 or more steps ahead against the false-alarm rate.", "",
+            "| variant | tau | warned / missed | warned ≥ 100 steps ahead | lead, median steps | "
+            "lead, median m | false-alarm rate |", "|---|---|---|---|---|---|---|"]
+    for name, sigs in arms.items():
+        for p in scoring.operating_points(sigs):
+            rows.append(f"| {name} | {p['tau']:g} | {p['warned']} / {p['missed']} | "
+                        f"{p['warned_100']} | {_f(p['lead_steps_median'], 0)} | "
+                        f"{_f(p['lead_m_median'], 0)} | {_f(p['false_alarm_rate'], 4)} |")
+    return rows
+
+
 def danger_lines(gname: str, vs: dict[str, VariantData], figs: Path,
                  corners: list[tuple[float, float, float, str]] | None = None) -> list[str]:
     """D scored as a predictor of an early end, per survival arm, from its runs' traces
@@ -269,6 +288,7 @@ def danger_lines(gname: str, vs: dict[str, VariantData], figs: Path,
     if corners and any(d["end_at"] is not None for sig in arms.values()
                        for d in scoring.leads(sig)):  # fmt: skip
         rows += [*corner_lead_table({n: arms[n] for n in scores}, corners), ""]
+    rows += [*threshold_table({n: arms[n] for n in scores}), ""]
     p = fig_danger(gname, arms, figs)
     if p is not None:
         rows += [f"![{p.stem}](figures/{p.name})", ""]
