@@ -168,6 +168,9 @@ def test_a_crash_belongs_to_the_corner_it_ended_in_or_just_after():
     assert [corner_of(x, CORNERS) for x in (931.0, 1000.0, 1026.0, 1060.0, 1076.0, 1100.0,
                                             1272.5, 900.0, None, NAN)] == [
         0, 0, 0, 0, 1, 1, None, None, None, None]  # 1076: in the second, not past the first
+    last = [(1874.0, 2058.0, 70.0, "left")]  # ends on the start line of a 2058 m track
+    assert [corner_of(x, last, 2058.0) for x in (2000.0, 10.0, 60.0)] == [0, 0, None]
+    assert corner_of(10.0, last) is None  # without the length no exit runs across the line
 
 
 def test_the_corner_table_counts_warnings_per_cause_and_corner():

@@ -184,21 +184,25 @@ def relapse_table(vs: dict[str, VariantData]) -> list[str]:
 CORNER_EXIT_M = 50.0
 
 
-def corner_of(at: float | None, corners: list[tuple[float, float, float, str]]) -> int | None:
+def corner_of(at: float | None, corners: list[tuple[float, float, float, str]],
+              length: float | None = None) -> int | None:  # fmt: skip
     """The index of the corner (start m, end m, radius m, side) whose span, or the
-    :data:`CORNER_EXIT_M` after it, holds ``at`` (m from the start line); a corner that holds it
-    within its span wins over one whose exit does; None elsewhere or unknown."""
+    :data:`CORNER_EXIT_M` after it, holds ``at`` (m from the start line; with the track's
+    ``length``, an exit runs on across the line); a corner that holds it within its span wins
+    over one whose exit does; None elsewhere or unknown."""
     if at is None or not math.isfinite(at):
         return None
     inside = [i for i, (a, b, _r, _s) in enumerate(corners) if a <= at <= b]
     if inside:
         return inside[0]
-    after = [i for i, (_a, b, _r, _s) in enumerate(corners) if b < at <= b + CORNER_EXIT_M]
+    ats = (at,) if length is None else (at, at + length)
+    after = [i for i, (_a, b, _r, _s) in enumerate(corners)
+             if any(b < x <= b + CORNER_EXIT_M for x in ats)]  # fmt: skip
     return after[0] if after else None
 
 
 def corner_lead_table(arms: dict[str, list[Any]], corners: list[tuple[float, float, float, str]],
-                      ) -> list[str]:  # fmt: skip
+                      length: float | None = None) -> list[str]:  # fmt: skip
     """Per survival arm, way of ending (``termination``) and corner: the traced crashes that
     ended there, how many the gate warned of, how many 100 or more steps ahead, and the median
     lead (steps, m)."""
@@ -213,7 +217,7 @@ def corner_lead_table(arms: dict[str, list[Any]], corners: list[tuple[float, flo
     for name, sigs in arms.items():
         groups: dict[tuple[str, int | None], list[dict[str, Any]]] = {}
         for d in scoring.leads(sigs):
-            key = (str(d["cause"] or "—"), corner_of(d["end_at"], corners))
+            key = (str(d["cause"] or "—"), corner_of(d["end_at"], corners, length))
             groups.setdefault(key, []).append(d)
         for cause, c in sorted(groups, key=lambda k: (k[0], k[1] is None, k[1] or 0)):
             ls = groups[cause, c]
@@ -249,7 +253,8 @@ def threshold_table(arms: dict[str, list[Any]]) -> list[str]:
 
 
 def danger_lines(gname: str, vs: dict[str, VariantData], figs: Path,
-                 corners: list[tuple[float, float, float, str]] | None = None) -> list[str]:
+                 corners: list[tuple[float, float, float, str]] | None = None,
+                 length: float | None = None) -> list[str]:  # fmt: skip
     """D scored as a predictor of an early end, per survival arm, from its runs' traces
     (:mod:`sorl.survival.scoring`), with the reliability and lead-time figure; with the
     track's ``corners``, the warnings by the corner where each crash happened."""
@@ -287,7 +292,7 @@ def danger_lines(gname: str, vs: dict[str, VariantData], figs: Path,
     rows.append("")
     if corners and any(d["end_at"] is not None for sig in arms.values()
                        for d in scoring.leads(sig)):  # fmt: skip
-        rows += [*corner_lead_table({n: arms[n] for n in scores}, corners), ""]
+        rows += [*corner_lead_table({n: arms[n] for n in scores}, corners, length), ""]
     rows += [*threshold_table({n: arms[n] for n in scores}), ""]
     p = fig_danger(gname, arms, figs)
     if p is not None:
@@ -315,10 +320,10 @@ def safety_lines(gname: str, g: dict[str, Any], vs: dict[str, VariantData], figs
         if pt:
             lines += ["Paired, seed for seed (described, no verdict):", "", *pt, ""]
     lines += [*collapsed_lines(vs), "", *relapse_table(vs), ""]
-    corners = None
+    corners, length = None, None
     if track:
         from sorl.experiments.report.track_figures import track_geometry
 
-        corners = track_geometry(track)[1]
-    lines += danger_lines(gname, vs, figs, corners)
+        length, corners, _why = track_geometry(track)
+    lines += danger_lines(gname, vs, figs, corners, length)
     return lines
