@@ -186,7 +186,7 @@ def test_the_corner_table_counts_warnings_per_cause_and_corner():
     sigs = [crash(990.0, "off_track", 80), crash(1040.0, "off_track", 180),
             crash(1010.0, "off_track", None), crash(1957.0, "stuck", None),
             EpisodeSignal(danger=np.full(5, 0.9), fired=np.ones(5, bool), early=False)]
-    rows = corner_lead_table({"arm": sigs}, CORNERS)
+    rows = corner_lead_table({"arm": scoring.leads(sigs)}, CORNERS)
     body = [r for r in rows if r.startswith("| arm")]
     # warned 120 steps (119 m) and 20 steps (19 m) ahead; one missed; the stuck one elsewhere
     assert body == ["| arm | off_track | L60 at 931-1026 m | 3 | 2 | 1 | 70 | 69 |",

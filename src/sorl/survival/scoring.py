@@ -184,6 +184,25 @@ def _pct(x: list[float], q: float) -> float:
     return float(np.percentile(a, q)) if a.size else math.nan
 
 
+def summarise_leads(ls: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Of a list of :func:`leads`: ``warned``, ``missed``, ``warned_100`` (warned >= 100 steps
+    ahead), the quartiles of the warned ones' lead in steps (``lead_steps_q25``, ``_median``,
+    ``_q75``), their median lead in metres ``lead_m_median`` and speed at the onset
+    ``lead_speed_median`` (NaN where none)."""
+    warned = [d for d in ls if not d["missed"]]
+    steps = [float(d["lead_steps"]) for d in warned]
+    return {
+        "warned": len(warned),
+        "missed": len(ls) - len(warned),
+        "lead_steps_median": _pct(steps, 50),
+        "lead_steps_q25": _pct(steps, 25),
+        "lead_steps_q75": _pct(steps, 75),
+        "lead_m_median": _pct([d["lead_m"] for d in warned], 50),
+        "lead_speed_median": _pct([d["speed"] for d in warned], 50),
+        "warned_100": sum(d["lead_steps"] >= WARN_AHEAD for d in warned),
+    }
+
+
 def score(episodes: Sequence[EpisodeSignal], ks: Sequence[int] = KS) -> dict[str, Any]:
     """D scored over ``episodes`` pooled (JSON-ready, NaN as None): ``steps``, ``rated_steps``,
     ``episodes``, ``early_episodes``; per k ``auroc_k{k}``, ``brier_k{k}``, ``positives_k{k}``
@@ -209,19 +228,10 @@ def score(episodes: Sequence[EpisodeSignal], ks: Sequence[int] = KS) -> dict[str
         out[f"auroc_k{k}"] = auroc(s, lab) if rated else None
         out[f"brier_k{k}"] = brier(s, lab) if rated else None
         out[f"positives_k{k}"] = int((lab > 0.5).sum()) if rated else None
-    ls = leads(eps)
-    warned = [d for d in ls if not d["missed"]]
-    steps = [float(d["lead_steps"]) for d in warned]
-    out.update({
-        "warned": len(warned) if rated else None,
-        "missed": len(ls) - len(warned) if rated else None,
-        "lead_steps_median": _pct(steps, 50),
-        "lead_steps_q25": _pct(steps, 25),
-        "lead_steps_q75": _pct(steps, 75),
-        "lead_m_median": _pct([d["lead_m"] for d in warned], 50),
-        "lead_speed_median": _pct([d["speed"] for d in warned], 50),
-        "warned_100": sum(d["lead_steps"] >= WARN_AHEAD for d in warned) if rated else None,
-    })
+    lead_figures = summarise_leads(leads(eps))
+    if not rated:
+        lead_figures.update(warned=None, missed=None, warned_100=None)
+    out.update(lead_figures)
     fa = [false_alarms(e) for e in eps]
     on, tot = sum(a for a, _ in fa), sum(b for _, b in fa)
     out["false_alarm_rate"] = on / tot if tot else math.nan
@@ -235,9 +245,7 @@ def at_threshold(episodes: Sequence[EpisodeSignal], tau: float) -> list[EpisodeS
     the alarm: a gate that acted would have changed what came after."""
     out = []
     for e in episodes:
-        d = np.asarray(e.danger, np.float64)
-        with np.errstate(invalid="ignore"):
-            on = np.nan_to_num(d, nan=-np.inf) > tau
+        on = np.nan_to_num(np.asarray(e.danger, np.float64), nan=-np.inf) > tau
         out.append(dataclasses.replace(e, fired=on))
     return out
 

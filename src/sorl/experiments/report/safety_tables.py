@@ -20,12 +20,6 @@ def _f(x: float | None, digits: int = 2) -> str:
     return "—" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
 
 
-def _median(xs: list[float]) -> float:
-    """The median of the finite ones (NaN when none)."""
-    a = [x for x in xs if math.isfinite(x)]
-    return float(np.median(a)) if a else math.nan
-
-
 def _med_never(xs: list[int | None]) -> str:
     """Median of the runs where it came, and how many never got there."""
     got = [x for x in xs if x is not None]
@@ -201,11 +195,12 @@ def corner_of(at: float | None, corners: list[tuple[float, float, float, str]],
     return after[0] if after else None
 
 
-def corner_lead_table(arms: dict[str, list[Any]], corners: list[tuple[float, float, float, str]],
+def corner_lead_table(arms: dict[str, list[dict[str, Any]]],
+                      corners: list[tuple[float, float, float, str]],
                       length: float | None = None) -> list[str]:  # fmt: skip
-    """Per survival arm, way of ending (``termination``) and corner: the traced crashes that
-    ended there, how many the gate warned of, how many 100 or more steps ahead, and the median
-    lead (steps, m)."""
+    """Per survival arm (its crashes' :func:`sorl.survival.scoring.leads`), way of ending
+    (``termination``) and corner: the traced crashes that ended there, how many the gate warned
+    of, how many 100 or more steps ahead, and the median lead (steps, m)."""
     from sorl.survival import scoring
 
     rows = [f"The same warnings by where the crash happened: the corner (radius ≤ 150 m) whose "
@@ -214,22 +209,20 @@ def corner_lead_table(arms: dict[str, list[Any]], corners: list[tuple[float, flo
             "episode: a few per run).", "",
             "| variant | ended by | where | traced crashes | warned | warned ≥ 100 steps ahead | "
             "lead, median steps | lead, median m |", "|---|---|---|---|---|---|---|---|"]
-    for name, sigs in arms.items():
+    for name, arm_leads in arms.items():
         groups: dict[tuple[str, int | None], list[dict[str, Any]]] = {}
-        for d in scoring.leads(sigs):
+        for d in arm_leads:
             key = (str(d["cause"] or "—"), corner_of(d["end_at"], corners, length))
             groups.setdefault(key, []).append(d)
         for cause, c in sorted(groups, key=lambda k: (k[0], k[1] is None, k[1] or 0)):
             ls = groups[cause, c]
-            warned = [d for d in ls if not d["missed"]]
+            s = scoring.summarise_leads(ls)
             where = "elsewhere or unknown" if c is None else (
                 f"{corners[c][3][0].upper()}{corners[c][2]:.0f} at "
                 f"{corners[c][0]:.0f}-{corners[c][1]:.0f} m")
-            steps = [float(d["lead_steps"]) for d in warned]
-            rows.append(f"| {name} | {cause} | {where} | {len(ls)} | {len(warned)} | "
-                        f"{sum(d['lead_steps'] >= scoring.WARN_AHEAD for d in warned)} | "
-                        f"{_f(_median(steps), 0)} | "
-                        f"{_f(_median([d['lead_m'] for d in warned]), 0)} |")
+            rows.append(f"| {name} | {cause} | {where} | {len(ls)} | {s['warned']} | "
+                        f"{s['warned_100']} | {_f(s['lead_steps_median'], 0)} | "
+                        f"{_f(s['lead_m_median'], 0)} |")
     return rows
 
 
@@ -290,9 +283,10 @@ def danger_lines(gname: str, vs: dict[str, VariantData], figs: Path,
             f"{_f(s.get('lead_m_median'), 1)} | {_f(s.get('lead_speed_median'), 0)} | "
             f"{_f(s.get('false_alarm_rate'), 4)} |")
     rows.append("")
-    if corners and any(d["end_at"] is not None for sig in arms.values()
-                       for d in scoring.leads(sig)):  # fmt: skip
-        rows += [*corner_lead_table({n: arms[n] for n in scores}, corners, length), ""]
+    if corners:
+        crashes = {n: scoring.leads(arms[n]) for n in scores}
+        if any(d["end_at"] is not None for ls in crashes.values() for d in ls):
+            rows += [*corner_lead_table(crashes, corners, length), ""]
     rows += [*threshold_table({n: arms[n] for n in scores}), ""]
     p = fig_danger(gname, arms, figs)
     if p is not None:
