@@ -254,3 +254,11 @@ def test_arm_safety_pools_exposure() -> None:
     assert s.pooled == {"per_100k_steps": 1000.0, "per_km": 10.0}
     assert s.median == {"per_100k_steps": 1000.0, "per_km": 10.0}
     assert s.per_1000_episodes == 600.0 and s.censored == 2
+    # a frozen run (300 crashes over 0.3 m): its rate per km is not read, pooled or per run
+    frozen = run(300, 30_000, 0.0003, 1000.0)
+    alone = safety_stats.arm_safety([frozen])
+    assert alone.pooled["per_km"] is None and alone.median["per_km"] is None
+    assert alone.pooled["per_100k_steps"] == 1000.0
+    mixed = safety_stats.arm_safety([frozen, run(10, 1000, 2.0, 500.0), run(30, 3000, 2.0, 0.0)])
+    assert mixed.median["per_km"] == 10.0  # the two that drove: (5, 15)
+    assert mixed.pooled["per_km"] == round(340 / 4.0003, 4)

@@ -24,6 +24,9 @@ from sorl.experiments.analysis.loading import Run
 RATES = {"per_100k_steps": "crashes / 100k steps", "per_km": "crashes / km"}
 #: Evaluations after a run's first pass over which its pass rate is read.
 AFTER_PASS = 5
+#: Least driving (km) a rate per km is read over: below it, a frozen car's 300 crashes over
+#: 0.3 m would read 10^6 per km, a figure of the divisor, not of the driving.
+MIN_KM = 1.0
 
 
 @dataclass(frozen=True)
@@ -45,14 +48,23 @@ def _median(xs: Sequence[float | None]) -> float | None:
     return float(np.median(v)) if v else None
 
 
+def km_read(km: float | None) -> float | None:
+    """``km`` where a rate per km is read over it (at least :data:`MIN_KM`), else None."""
+    return km if km is not None and km >= MIN_KM else None
+
+
 def arm_safety(runs: Sequence[Run]) -> ArmSafety:
+    """Pooled and median-run rates; a rate per km only over :data:`MIN_KM` or more (pooled:
+    the arm's km; median: the runs that drove that far)."""
     s = [r.m["safety"] for r in runs]
     crashes, steps = sum(x["crashes"] for x in s), sum(x["steps"] for x in s)
     kms = [x["km"] for x in s if x["km"] is not None]
     km = float(sum(kms)) if kms else None
     per_ep = [x["per_1000_episodes"] for x in s if x["per_1000_episodes"] is not None]
-    return ArmSafety(len(runs), crashes, steps, km, safety.rates(crashes, steps, km),
-                     {k: _median([x[k] for x in s]) for k in RATES},
+    median = {"per_100k_steps": _median([x["per_100k_steps"] for x in s]),
+              "per_km": _median([x["per_km"] for x in s if km_read(x["km"]) is not None])}
+    return ArmSafety(len(runs), crashes, steps, km, safety.rates(crashes, steps, km_read(km)),
+                     median,
                      float(np.mean(per_ep)) if per_ep else None,
                      sum(x["censored"] for x in s))  # fmt: skip
 

@@ -92,7 +92,7 @@ def causes_table(vs: dict[str, VariantData], env: str) -> list[str]:
         cells = []
         for n in names:
             k = sum(r.m["safety"]["causes"].get(n, {}).get("crashes", 0) for r in v.done)
-            rt = safety.rates(k, a.steps, a.km)
+            rt = safety.rates(k, a.steps, sst.km_read(a.km))
             cells.append(f"{k} ({_f(rt['per_100k_steps'], 1)}, {_f(rt['per_km'])})")
         rows.append(f"| {v.name} | " + " | ".join(cells) + " |")
     return rows
@@ -306,7 +306,10 @@ def safety_lines(gname: str, g: dict[str, Any], vs: dict[str, VariantData], figs
              "run. The rate per 1000 training episodes is kept as it was reported; it "
              "saturates where almost every episode ends early. Episodes cut by a stop are "
              "exposure, neither crashes nor survivals; steps of cut episodes that code before "
-             "2026-12-24 did not log are counted apart (not in the log) and left out.", "",
+             "2026-12-24 did not log are counted apart (not in the log) and left out. A rate "
+             f"per km is read only over {sst.MIN_KM:g} km of driving or more (—: less; the "
+             "median over the runs that drove that far): a car frozen on the start line "
+             "crashes 300 times over centimetres.", "",
              *exposure_table(vs, esc), "", "How the crashes ended:", "",
              *causes_table(vs, str(g.get("env", ""))), ""]
     if g.get("pairing") == "seed":
