@@ -85,3 +85,11 @@ def test_report_from_hand_made_runs(tmp_path: Path) -> None:
     for f in ("mini-curves.png", "mini-convergence.png", "track-map.png"):
         p = res / "figures" / f
         assert p.exists() and p.stat().st_size > 5000 and f"figures/{f}" in text
+
+
+def test_report_numbers_never_read_minus_zero() -> None:
+    from sorl.experiments.report.safety_tables import _f
+
+    assert _f(-0.2, 0) == "0" and _f(-0.001) == "0.00"  # a lead of -0.2 m rounds to 0
+    assert _f(-0.6, 0) == "-1" and _f(2.345, 1) == "2.3" and _f(None) == "—"
+    assert _f(float("nan")) == "—"

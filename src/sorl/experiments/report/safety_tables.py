@@ -17,7 +17,10 @@ from sorl.experiments.analysis.loading import FROZEN_K, Run, VariantData
 
 
 def _f(x: float | None, digits: int = 2) -> str:
-    return "—" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
+    if x is None or not math.isfinite(x):
+        return "—"
+    s = f"{x:.{digits}f}"
+    return s[1:] if s.startswith("-") and float(s) == 0 else s  # -0.2 m reads 0, not -0
 
 
 def _med_never(xs: list[int | None]) -> str:
