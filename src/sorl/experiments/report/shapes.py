@@ -16,12 +16,8 @@ from sorl.experiments.analysis.danger_scores import signals_from_run
 from sorl.experiments.analysis.loading import VariantData
 from sorl.experiments.analysis.paired_stats import cochran_q
 from sorl.experiments.report.figures import fig_km
-from sorl.experiments.report.safety_tables import escape_m
+from sorl.experiments.report.safety_tables import _f, escape_m
 from sorl.survival import scoring
-
-
-def _f(x: float | None, digits: int = 2) -> str:
-    return "—" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
 
 
 def _p(x: float) -> str:
