@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import tomllib
 
 import pytest
 
@@ -59,3 +60,24 @@ def test_a_recipe_writes_its_absent_dataset_and_trains_on_in_the_same_simulator(
     assert "wrote 3 pcontroller episodes" in out and "pretrained D on" in out
     assert (data / "data").is_dir()
     assert len(read_jsonl(rd / "episodes.jsonl")) == 2
+
+
+def test_the_main_job_trains_so_sac_with_the_recovery_recipe(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    """`make train`'s config on a short episode and a small dataset: SO-SAC, D pretrained, and
+    a status line per episode that shows the gate and D (what a newcomer watches)."""
+    rd = tmp_path / "run"
+    rc = main(["train", "--config", "configs/main-torcs.toml", "--episodes", "3",
+               "--env-kwargs", "max_episode_steps=150", "--eval-every", "0",
+               "--progress", "false", "--log-every-s", "0.001", "--run-dir", str(rd),
+               "--survival.pretrain", str(tmp_path / "crashes"),
+               "--survival.pretrain-episodes", "3", "--survival.pretrain-steps", "50"])  # fmt: skip
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "wrote 3 pcontroller episodes" in out and "pretrained D on" in out
+    lines = [ln for ln in out.splitlines() if ln.startswith("sorl: step ")]
+    assert len(lines) >= 3 and all(" | gate " in ln and " | danger " in ln for ln in lines)
+    eps = read_jsonl(rd / "episodes.jsonl")
+    assert len(eps) == 3 and all(math.isfinite(e["return"]) for e in eps)
+    assert all(e["danger_loss"] is not None and math.isfinite(e["danger_loss"]) for e in eps)
+    cfg = tomllib.loads((rd / "config.toml").read_text())
+    assert cfg["algo"] == "so-sac" and cfg["survival"]["avoid"] == "recovery"

@@ -34,7 +34,7 @@ def test_so_ddpg_trains_on_real_torcs(tmp_path):
         [
             "train",
             "--config",
-            "configs/main-torcs.toml",
+            "configs/so-ddpg-torcs.toml",
             "--episodes",
             "6",
             "--env-kwargs",

@@ -106,7 +106,7 @@ def test_drive_writes_a_video_with_the_overlay_and_a_gif(tmp_path, render_tools,
 
 def test_evaluate_records_the_gated_evaluation(tmp_path, render_tools, capsys):
     rd = tmp_path / "run"
-    rc = sorl_main(["train", "--config", "configs/main-torcs.toml", "--episodes", "3",
+    rc = sorl_main(["train", "--config", "configs/so-ddpg-torcs.toml", "--episodes", "3",
                     "--env-kwargs", "max_episode_steps=60", "--eval-every", "0",
                     "--progress", "false", "--run-dir", str(rd),
                     # the gate open from the first step, firing wherever D > 0: frames to mark
