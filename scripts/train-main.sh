@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# train-main.sh — the main job: SO-DDPG on real TORCS lane keeping (g-track-1, reward paper-a),
-# ending with a summary and a learning-curve plot. Where TORCS cannot be installed (not Debian),
+# train-main.sh — the main job: SO-SAC with the recovery recipe on real TORCS lane keeping
+# (g-track-1, the lineage's setting, reward paper-a; configs/main-torcs.toml), ending with a
+# summary and a learning-curve plot. Where TORCS cannot be installed (not Debian),
 # it says so and trains SO-DDPG on MuJoCo InvertedPendulum-v5 instead.
 #
 #   scripts/train-main.sh [extra sorl train options]
