@@ -63,11 +63,12 @@ def test_a_recipe_writes_its_absent_dataset_and_trains_on_in_the_same_simulator(
 
 
 def test_the_main_job_trains_so_sac_with_the_recovery_recipe(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
-    """`make train`'s config on a short episode and a small dataset: SO-SAC, D pretrained, and
-    a status line per episode that shows the gate and D (what a newcomer watches)."""
+    """`make train`'s config on a small dataset and budget: SO-SAC, D pretrained, and a status
+    line per episode that shows the gate and D (what a newcomer watches). The episodes keep
+    their length: the lane keeper's crashes, which the dataset needs, come ~900 m out."""
     rd = tmp_path / "run"
     rc = main(["train", "--config", "configs/main-torcs.toml", "--episodes", "3",
-               "--env-kwargs", "max_episode_steps=150", "--eval-every", "0",
+               "--eval-every", "0",
                "--progress", "false", "--log-every-s", "0.001", "--run-dir", str(rd),
                "--survival.pretrain", str(tmp_path / "crashes"),
                "--survival.pretrain-episodes", "3", "--survival.pretrain-steps", "50"])  # fmt: skip
