@@ -33,17 +33,17 @@ def test_the_paper_layer_config_takes_the_grids_recipe() -> None:
 
 
 def test_the_main_job_is_the_pilots_so_sac_recovery_arm() -> None:
-    """`make train` trains what the survival pilot's `so-sac-rec2` runs trained (seed 0): the
+    """`make train` trains what the first survival pilot's `so-sac-rec` runs trained (seed 0): the
     same env, algorithm, networks and survival layer, and the pilot's stop rule."""
     cfg = validate(merge(TrainConfig(), _config_file(str(ROOT / "configs/main-torcs.toml"))))
-    run = next(r for r in load_grid("survival-pilot-2").runs()
-               if r.seed == 0 and r.variant == "so-sac-rec2")  # fmt: skip
+    run = next(r for r in load_grid("survival-pilot").runs()
+               if r.seed == 0 and r.variant == "so-sac-rec")  # fmt: skip
     arm = validate(merge(TrainConfig(), run.config))
     for key in ("algo", "env", "env_kwargs", "seed", "episodes", "steps", "warmup_steps",
                 "updates_per_step", "sac", "survival", "stop_return", "stop_after_evals"):
         assert getattr(cfg, key) == getattr(arm, key), key
-    assert (cfg.survival.danger, cfg.survival.avoid, cfg.survival.danger_prior) == (
-        "td", "recovery", 0.01)
+    assert (cfg.survival.danger, cfg.survival.avoid, cfg.survival.pretrain_steps) == (
+        "td", "recovery", 5000)
 
 
 def test_bad_include_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
