@@ -254,3 +254,46 @@ def test_a_stop_swallowed_where_it_landed_is_raised_at_the_next_safe_point(
         interrupt.check()  # until a run begins
     interrupt.begin()
     interrupt.check()
+
+
+@pytest.mark.parametrize("where", ["end_episode", "losses"])
+def test_a_stop_while_an_episode_is_closed_loses_neither_its_record_nor_its_steps(
+    tmp_path: Path, stop_handlers: None, where: str
+) -> None:
+    """A stop that lands while a whole episode is closed (the agent's labels) or logged (its
+    losses read) is raised once its record is written: the checkpoint counts exactly the steps
+    of the logged episodes, and the resumed run ends with every step in its log. Before, such
+    a stop left the episode's steps counted and its record unwritten (a CI run: 1994 logged
+    steps of 2000)."""
+    import gymnasium as gym
+
+    import sorl
+
+    def agent_for() -> sorl.Agent:
+        small = {"actor_hidden": (32, 32), "critic_hidden": (32, 32)}
+        return sorl.make_agent("ddpg", env, seed=0, warmup_steps=100, eval_every=0,
+                               checkpoint_every=0, checkpoint_minutes=0, tensorboard=False,
+                               ddpg=small)  # fmt: skip
+
+    env = gym.make("InvertedPendulum-v5")
+    agent, calls = agent_for(), {"n": 0}
+    real = getattr(agent, where)
+
+    def stop_inside(*a, **k):  # type: ignore[no-untyped-def]
+        calls["n"] += 1
+        if calls["n"] == 4:
+            signal.raise_signal(signal.SIGINT)  # its handler runs before this call's work
+        return real(*a, **k)
+
+    setattr(agent, where, stop_inside)
+    rd = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        sorl.train(agent, env, steps=600, run_dir=rd, progress=False)
+    logged = read_jsonl(rd / "episodes.jsonl")
+    ck = checkpoint.load(rd)["progress"]
+    assert len(logged) >= 3 and ck["step"] == sum(e["length"] for e in logged)
+    assert ck["episode"] == len(logged) and not any(e.get("cut") for e in logged)
+    summary = sorl.train(agent_for(), env, steps=600, run_dir=rd, resume=True, progress=False)
+    after = read_jsonl(rd / "episodes.jsonl")
+    assert summary["steps"] == 600 == sum(e["length"] for e in after)
+    assert after[: len(logged)] == logged

@@ -28,12 +28,15 @@ def check_obs(obs: Any, where: str) -> np.ndarray:
 
 
 def train_episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress, traces: Traces,
-                  tick: Callable[[Progress], None] | None = None) -> dict[str, Any]:
+                  tick: Callable[[Progress], None] | None = None,
+                  finish: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """One exploring episode from ``prog``'s counters, which it advances step by step; its
     episode-log record. After a stop the record is the episode so far, with ``cut: "stop"`` and
     ``interrupted: True`` (the agent's episode closed; its steps are in ``prog`` and the
     replay); an episode the step budget ends has ``cut: "budget"``. ``tick(prog)`` is called
-    every 256 steps."""
+    every 256 steps. ``finish(rec)`` (the loop's logging of a whole episode) runs in one block
+    with the last step and the close; a stop in that block returns the record with
+    ``interrupted`` and ``finished: True`` once it is done."""
     obs, _ = env.reset(seed=episode_seed(cfg.seed, prog.episode))
     obs = check_obs(obs, "after reset")
     agent.begin_episode()
@@ -45,6 +48,8 @@ def train_episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress, traces: 
     top = np.zeros(agent.act_dim, np.int64)  # at the upper edge: full throttle, full brake
     prepared = None  # this step's action, when the last step's update call computed it
     ended = False  # the episode's last step is counted: a stop after it does not cut it
+    rec: dict[str, Any] | None = None  # the whole episode's record, once closed
+    finished = False  # ``finish`` has taken it
     try:
         while True:
             act = agent.explore(obs, prepared)
@@ -60,6 +65,8 @@ def train_episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress, traces: 
             # next step) are not split by a stop: one between the update and the assignment of
             # its result would leave the agent's donated state deleted, and one after the
             # transition is stored but before it is counted would lose its step from ``prog``.
+            # The last step's close and record go in the same block: a stop between them left
+            # the episode's steps counted and its record unwritten.
             with interrupt.atomic():
                 agent.observe(obs, act, float(r), next_obs, bool(term), bool(trunc))
                 ret += float(r)
@@ -67,6 +74,11 @@ def train_episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress, traces: 
                 prog.step += 1
                 ended = bool(last)
                 prepared = agent.train_step(None if last else next_obs)
+                if last:
+                    rec = _close(agent, prog, traces, trace, ret, n, term, trunc, info, sat, top)
+                    if finish is not None:
+                        finish(rec)
+                        finished = True
             obs = next_obs
             if tick is not None and not prog.step & 255:
                 tick(prog)  # a status line is due even within a long episode
@@ -75,17 +87,20 @@ def train_episode(agent: Agent, env: gym.Env, cfg: Any, prog: Progress, traces: 
             interrupt.check()
     except KeyboardInterrupt:
         if ended:  # the stop came after the last step: the episode is whole
-            return {**_close(agent, prog, traces, trace, ret, n, term, trunc, info, sat, top),
-                    "interrupted": True}  # fmt: skip
+            if rec is None:
+                rec = _close(agent, prog, traces, trace, ret, n, term, trunc, info, sat, top)
+            return {**rec, "interrupted": True, "finished": finished}
         stats = agent.end_episode(False, False, {"sim_failure": "interrupted"})
         rec = _record(prog, ret, n, bool(term), bool(trunc), info, sat, top, stats)
         return {**rec, "cut": "stop", "interrupted": True}
     except Exception:
-        # Closed like an interrupted episode, so that the checkpoint written on the way out
-        # holds a consistent agent.
-        agent.end_episode(False, False, {"sim_failure": "error"})
+        if rec is None:
+            # Closed like an interrupted episode, so that the checkpoint written on the way
+            # out holds a consistent agent.
+            agent.end_episode(False, False, {"sim_failure": "error"})
         raise
-    return _close(agent, prog, traces, trace, ret, n, term, trunc, info, sat, top)
+    assert rec is not None  # the loop ends only after its last step
+    return rec
 
 
 def _close(agent: Agent, prog: Progress, traces: Traces, trace: Any, ret: float, n: int,

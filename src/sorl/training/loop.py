@@ -71,19 +71,23 @@ def run(
                 # a clean stop between episodes: checkpointed below, no summary (resumable)
                 prog.stop_reason = DEADLINE
                 break
-            rec = train_episode(agent, env, cfg, prog, traces, monitor.tick)
+            def finish(rec: dict[str, Any]) -> None:
+                rec.update(_finite_losses(agent, prog.step, rd / records.CKPT))
+                prog.episode += 1
+                _log_episode(agent, episodes_log, prog, rec, t0)
+
+            rec = train_episode(agent, env, cfg, prog, traces, monitor.tick, finish)
             if rec.pop("interrupted", False):
                 whole = rec.get("cut") != "stop"  # the stop came after its last step
-                prog.episode += whole
-                if rec["length"]:
-                    # its steps are in the counters and the replay: logged (as censored if cut)
-                    _log_episode(agent, episodes_log, prog, rec, t0)
+                if not rec.pop("finished", False):
+                    prog.episode += whole
+                    if rec["length"]:
+                        # its steps are in the counters and the replay: logged (as censored
+                        # if cut)
+                        _log_episode(agent, episodes_log, prog, rec, t0)
                 # an evaluation due after it comes first when the run resumes
                 prog.eval_pending = whole and evals.due()
                 raise KeyboardInterrupt
-            rec.update(_finite_losses(agent, prog.step, rd / records.CKPT))
-            prog.episode += 1
-            _log_episode(agent, episodes_log, prog, rec, t0)
             for k in (*_TRAIN_SCALARS, *agent.episode_columns):
                 scalars.add(f"train/{k}", rec.get(k), prog.step)
             scalars.add("time/steps_per_s", monitor.steps_per_s(prog), prog.step)
