@@ -61,6 +61,14 @@ def run(
     logs = (monitor, scalars, episodes_log, evals_log)  # what _close closes, in this order
     t0 = time.perf_counter() - prog.wall_s
     last_eval: dict[str, Any] | None = prog.last_eval
+
+    def finish(rec: dict[str, Any]) -> None:
+        """A whole episode's losses checked, its count and its record (``train_episode`` runs
+        this in one block with its last step)."""
+        rec.update(_finite_losses(agent, prog.step, rd / records.CKPT))
+        prog.episode += 1
+        _log_episode(agent, episodes_log, prog, rec, t0)
+
     try:
         if prog.eval_pending:  # stopped during this evaluation: it comes before the next episode
             last_eval = evals()
@@ -71,11 +79,6 @@ def run(
                 # a clean stop between episodes: checkpointed below, no summary (resumable)
                 prog.stop_reason = DEADLINE
                 break
-            def finish(rec: dict[str, Any]) -> None:
-                rec.update(_finite_losses(agent, prog.step, rd / records.CKPT))
-                prog.episode += 1
-                _log_episode(agent, episodes_log, prog, rec, t0)
-
             rec = train_episode(agent, env, cfg, prog, traces, monitor.tick, finish)
             if rec.pop("interrupted", False):
                 whole = rec.get("cut") != "stop"  # the stop came after its last step
